@@ -1,0 +1,151 @@
+"""The consolidation network G: a PointNet++ segmentation-shaped generator.
+
+G maps a source subset S (B, M, 3) to per-point offsets D (B, M, 3); the
+predicted target is S + D (the paper's section 3.2). Plain PyTorch, no
+compiled extension, so one code path serves CPU and CUDA.
+
+Deviations from the reference code, and why:
+
+* Centres of a level are the first ``ratio * N`` points of the level
+  below. Subsets arrive in uniformly random order (see
+  :mod:`selfsample.sampling`), so a prefix is a uniform random sample;
+  farthest-point sampling costs N sequential steps per level, which
+  dominates an iteration on CPU.
+* Neighbourhoods are k nearest neighbours rather than radius balls, and
+  the relative coordinates of each level are divided by that level's mean
+  neighbour distance. This makes the network indifferent to the subset
+  size and to the absolute scale of local spacing.
+* Absolute (unit-frame) coordinates are the input features. G is trained
+  on one shape, so knowing *where* a point is lets it learn where the
+  shape's edges and sparse regions are.
+* Widths are a third to a half of the reference's so that an iteration
+  takes tens of milliseconds on two CPU cores (see the README's figures);
+  ``NetworkSpec`` can be widened for a GPU.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import torch
+from torch import nn
+
+from selfsample.knn import gather, knn
+
+
+@dataclass(frozen=True)
+class LevelSpec:
+    """One set-abstraction level: keep ``ratio`` of the points, group ``k``."""
+
+    ratio: float
+    k: int
+    mlp: tuple[int, ...]
+
+
+@dataclass(frozen=True)
+class NetworkSpec:
+    levels: tuple[LevelSpec, ...] = (
+        LevelSpec(0.5, 16, (32, 32, 64)),
+        LevelSpec(0.5, 16, (64, 64, 128)),
+        LevelSpec(0.5, 16, (96, 96, 192)),
+        LevelSpec(0.5, 16, (128, 128, 256)),
+    )
+    # Feature propagation, coarsest first; one MLP per SA level.
+    fp_mlps: tuple[tuple[int, ...], ...] = ((256, 192), (192, 128), (128, 128), (128, 96))
+    head: tuple[int, ...] = (64, 32)
+    out_scale: float = 1e-3   # std of the last layer's weights: near-zero offsets at start
+    extra: dict = field(default_factory=dict, compare=False)
+
+
+class SharedMLP(nn.Module):
+    """Linear -> BatchNorm -> ReLU over the last axis of any-shaped input."""
+
+    def __init__(self, widths: tuple[int, ...]):
+        super().__init__()
+        layers: list[nn.Module] = []
+        for c_in, c_out in zip(widths[:-1], widths[1:]):
+            layers += [nn.Linear(c_in, c_out, bias=False), nn.BatchNorm1d(c_out), nn.ReLU(inplace=True)]
+        self.layers = nn.Sequential(*layers)
+        self.out_channels = widths[-1]
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        shape = x.shape[:-1]
+        return self.layers(x.reshape(-1, x.shape[-1])).reshape(*shape, self.out_channels)
+
+
+def _neighbour_scale(rel: torch.Tensor) -> torch.Tensor:
+    """Mean neighbour distance of a level, a constant for autograd."""
+    return rel.detach().norm(dim=-1).mean().clamp_min(1e-8)
+
+
+class SetAbstraction(nn.Module):
+    def __init__(self, spec: LevelSpec, in_channels: int):
+        super().__init__()
+        self.spec = spec
+        self.mlp = SharedMLP((in_channels + 3, *spec.mlp))
+
+    def forward(self, xyz: torch.Tensor, feat: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, N, 3), (B, N, C) -> centres (B, M, 3), features (B, M, C')."""
+        m = max(1, int(xyz.shape[1] * self.spec.ratio))
+        k = min(self.spec.k, xyz.shape[1])
+        centres = xyz[:, :m]
+        idx = knn(centres, xyz, k)                               # (B, M, k)
+        rel = gather(xyz, idx) - centres.unsqueeze(2)            # (B, M, k, 3)
+        rel = rel / _neighbour_scale(rel)
+        h = self.mlp(torch.cat([rel, gather(feat, idx)], dim=-1))
+        return centres, h.max(dim=2).values
+
+
+class FeaturePropagation(nn.Module):
+    def __init__(self, coarse_channels: int, skip_channels: int, widths: tuple[int, ...]):
+        super().__init__()
+        self.mlp = SharedMLP((coarse_channels + skip_channels, *widths))
+
+    def forward(self, xyz_fine, feat_fine, xyz_coarse, feat_coarse) -> torch.Tensor:
+        """Inverse-distance interpolation from the 3 nearest coarse points."""
+        k = min(3, xyz_coarse.shape[1])
+        idx = knn(xyz_fine, xyz_coarse, k)                       # (B, N, 3)
+        with torch.no_grad():
+            d = (gather(xyz_coarse, idx) - xyz_fine.unsqueeze(2)).norm(dim=-1)
+            w = 1.0 / (d + 1e-8)
+            w = w / w.sum(dim=-1, keepdim=True)
+        interp = (gather(feat_coarse, idx) * w.unsqueeze(-1)).sum(dim=2)
+        return self.mlp(torch.cat([interp, feat_fine], dim=-1))
+
+
+class Generator(nn.Module):
+    """G: source subset -> offsets. ``forward`` returns offsets, not points."""
+
+    def __init__(self, spec: NetworkSpec | None = None):
+        super().__init__()
+        self.spec = spec or NetworkSpec()
+        channels = [3]                                           # level 0: absolute xyz
+        self.sa = nn.ModuleList()
+        for level in self.spec.levels:
+            self.sa.append(SetAbstraction(level, channels[-1]))
+            channels.append(level.mlp[-1])
+        if len(self.spec.fp_mlps) != len(self.spec.levels):
+            raise ValueError("one feature-propagation MLP per set-abstraction level")
+        self.fp = nn.ModuleList()
+        coarse = channels[-1]
+        for i, widths in enumerate(self.spec.fp_mlps):
+            skip = channels[len(channels) - 2 - i]
+            self.fp.append(FeaturePropagation(coarse, skip, widths))
+            coarse = widths[-1]
+        self.head = SharedMLP((coarse, *self.spec.head))
+        self.out = nn.Linear(self.spec.head[-1], 3)
+        nn.init.normal_(self.out.weight, std=self.spec.out_scale)
+        nn.init.zeros_(self.out.bias)
+
+    def forward(self, xyz: torch.Tensor) -> torch.Tensor:
+        """(B, M, 3) source points in random order -> (B, M, 3) offsets."""
+        xyzs, feats = [xyz], [xyz]
+        for sa in self.sa:
+            c, f = sa(xyzs[-1], feats[-1])
+            xyzs.append(c)
+            feats.append(f)
+        h = feats[-1]
+        for i, fp in enumerate(self.fp):
+            fine = len(xyzs) - 2 - i
+            h = fp(xyzs[fine], feats[fine], xyzs[fine + 1], h)
+        return self.out(self.head(h))

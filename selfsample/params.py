@@ -1,0 +1,145 @@
+"""JobParams: the one model of job options, shared by the CLI, the API and the worker.
+
+Every field that has a per-mode default is ``None`` in the model and is
+filled in by :meth:`JobParams.resolved`, so a client that sends only
+``mode=sparse`` gets the sparse defaults rather than the sharp ones, and the
+stored job record still shows what the client actually asked for.
+
+Where the defaults come from (see ``../shared/reference/NOTES.md``):
+
+* sharp: the lamp demo (curvature labels, k=40, p_T/p_S = 0.85/0.2).
+* sparse: the candle demo (density labels, k=10, p_T/p_S = 0.9/0.1).
+* denoise: the noised-camera demo (random disjoint subsets, k=40).
+
+Learning rates, subset sizes and batch sizes are scaled for the CPU-first
+network in :mod:`selfsample.network` and were tuned with the benchmarks in
+``benchmarks/`` (see the README's figures), not copied from the demos.
+"""
+
+from __future__ import annotations
+
+from enum import Enum
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+
+class Mode(str, Enum):
+    """What the consolidation emphasises (the paper's consolidation criterion)."""
+
+    sharp = "sharp"
+    sparse = "sparse"
+    denoise = "denoise"
+
+
+DeviceName = Literal["auto", "cpu", "cuda"]
+
+
+class ModeDefaults(BaseModel):
+    """Concrete values a mode fills in where a client left a field empty."""
+
+    model_config = ConfigDict(frozen=True)
+
+    k: int
+    p_target: float
+    p_source: float
+    lr: float
+    batch_size: int
+
+
+MODE_DEFAULTS: dict[Mode, ModeDefaults] = {
+    Mode.sharp: ModeDefaults(k=40, p_target=0.85, p_source=0.2, lr=2e-3, batch_size=2),
+    Mode.sparse: ModeDefaults(k=10, p_target=0.9, p_source=0.1, lr=1e-3, batch_size=2),
+    # p_target/p_source are unused by the random sampler but kept concrete so
+    # a resolved model never carries None.
+    Mode.denoise: ModeDefaults(k=40, p_target=0.5, p_source=0.5, lr=2e-3, batch_size=2),
+}
+
+
+class JobParams(BaseModel):
+    """Options of one consolidation job; every field is validated here."""
+
+    model_config = ConfigDict(extra="forbid", use_enum_values=False)
+
+    mode: Mode = Field(Mode.sharp, description="sharp, sparse or denoise")
+    points: int | None = Field(
+        None,
+        ge=1,
+        le=20_000_000,
+        description="points in the output; default: 4x the input",
+    )
+    time_budget: float = Field(
+        300.0, gt=0, le=7 * 24 * 3600, description="wall-clock seconds of training at most"
+    )
+    max_iterations: int = Field(
+        20_000, ge=1, le=10_000_000, description="training iterations at most"
+    )
+    min_iterations: int = Field(
+        300, ge=0, description="the stop criterion never fires before this many iterations"
+    )
+    subset_size: int | None = Field(
+        None, ge=64, le=200_000, description="points per source/target subset; default from input size"
+    )
+    p_target: float | None = Field(
+        None, ge=0.0, le=1.0, description="share of positive points in each target subset"
+    )
+    p_source: float | None = Field(
+        None, ge=0.0, le=1.0, description="share of positive points in each source subset"
+    )
+    k: int | None = Field(None, ge=3, le=256, description="neighbours for normals and labels")
+    lr: float | None = Field(None, gt=0, le=1.0, description="Adam learning rate")
+    batch_size: int | None = Field(None, ge=1, le=64, description="subset pairs per iteration")
+    eval_interval: int = Field(
+        50, ge=1, le=100_000, description="iterations between novelty evaluations"
+    )
+    patience: int = Field(
+        8, ge=1, le=1000, description="evaluations without improvement before stopping"
+    )
+    include_input: bool = Field(False, description="append the input points to the output")
+    seed: int = Field(0, ge=0, le=2**32 - 1, description="random seed; same seed, same result")
+    device: DeviceName = Field("auto", description="auto (cuda when present), cpu or cuda")
+    label: str | None = Field(None, max_length=200, description="free text shown in job lists")
+
+    @model_validator(mode="after")
+    def _check_fractions(self) -> "JobParams":
+        if self.p_target is not None and self.p_source is not None:
+            if self.p_source > self.p_target:
+                raise ValueError("p_source must not exceed p_target (the paper: 0 <= p_S <= p_T <= 1)")
+        if self.min_iterations > self.max_iterations:
+            raise ValueError("min_iterations must not exceed max_iterations")
+        return self
+
+    def resolved(self) -> "JobParams":
+        """A copy with every per-mode default filled in (subset_size/points stay
+        input-dependent and are resolved by :func:`resolve_sizes`)."""
+        d = MODE_DEFAULTS[self.mode]
+        return self.model_copy(
+            update={
+                "k": self.k if self.k is not None else d.k,
+                "p_target": self.p_target if self.p_target is not None else d.p_target,
+                "p_source": self.p_source if self.p_source is not None else d.p_source,
+                "lr": self.lr if self.lr is not None else d.lr,
+                "batch_size": self.batch_size if self.batch_size is not None else d.batch_size,
+            }
+        )
+
+
+def default_subset_size(n_points: int) -> int:
+    """Subset size for an input of ``n_points``.
+
+    The paper uses 5-10% of the input; below ~20k input points that is too
+    few points to describe the shape, so small inputs use a larger share
+    (at most half, so source and target stay disjoint). The cap keeps an
+    iteration cheap on CPU; the reference code's 12-14k suits a GPU and can
+    be asked for explicitly.
+    """
+    if n_points < 2:
+        raise ValueError("need at least two points")
+    share = 0.1 * n_points
+    size = max(share, min(2048, n_points // 2))
+    return int(min(size, 4096, n_points // 2))
+
+
+def default_output_points(n_points: int) -> int:
+    """The output is 4x denser than the input unless a client says otherwise."""
+    return 4 * n_points

@@ -1,0 +1,157 @@
+"""consolidate(): the whole method on one cloud, from input points to output points.
+
+    cloud --frame--> unit cloud --labels--> sampler --train--> G --synthesise--> output
+
+This is the engine's one entry point for the CLI, the worker and the
+benchmarks; everything it needs arrives as arguments and everything it
+reports leaves through the progress callback.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from selfsample.events import JobCanceled, ProgressCallback, ProgressEvent, Stage, StopReason, StopRequest
+from selfsample.frame import fit_frame
+from selfsample.io import PointCloud
+from selfsample.labels import estimate_normals, label_points
+from selfsample.params import JobParams, Mode, default_output_points, default_subset_size
+from selfsample.synthesis import synthesise
+from selfsample.train import TrainConfig, Trainer, pick_device
+
+# Below this many positives a balanced target cannot be filled with
+# distinct feature points, so the sampler falls back to uniform random
+# subsets (the paper's advice for low-resolution inputs).
+MIN_POSITIVES = 64
+NORMAL_K = 16
+
+
+@dataclass
+class ConsolidationResult:
+    points: np.ndarray                  # (N, 3) float64, the input's coordinates and units
+    normals: np.ndarray                 # (N, 3) float32 PCA normals of the output
+    labels: np.ndarray                  # (n_input,) bool, positives of the input
+    history: list[dict[str, Any]]       # one Evaluation dict per novelty evaluation
+    stop_reason: StopReason
+    iterations: int
+    train_seconds: float
+    resumed_from: int | None
+    input_points: int
+    device: str
+    subset_size: int = 0
+    balanced: bool = True               # False when the uniform fallback was used
+    params: dict[str, Any] = field(default_factory=dict)
+
+
+def label_cloud(cloud: PointCloud, params: JobParams) -> np.ndarray:
+    """The input's positive/negative labels, as the sampler will balance them."""
+    p = params.resolved()
+    unit = fit_frame(cloud.points).to_unit(cloud.points)
+    if p.mode is Mode.denoise:
+        return np.zeros(len(unit), dtype=bool)
+    return label_points(unit, p.mode, p.k, p.seed)
+
+
+def resolve_subset_size(params: JobParams, n_points: int) -> int:
+    """The requested size, or the default, never more than half the input
+    (source and target must be disjoint)."""
+    size = params.subset_size or default_subset_size(n_points)
+    return max(1, min(size, n_points // 2))
+
+
+def train_config(p: JobParams, subset_size: int) -> TrainConfig:
+    """TrainConfig from resolved JobParams."""
+    return TrainConfig(
+        subset_size=subset_size,
+        batch_size=p.batch_size,
+        lr=p.lr,
+        max_iterations=p.max_iterations,
+        min_iterations=p.min_iterations,
+        time_budget=p.time_budget,
+        eval_interval=p.eval_interval,
+        patience=p.patience,
+        p_target=p.p_target,
+        p_source=p.p_source,
+        seed=p.seed,
+    )
+
+
+def consolidate(
+    cloud: PointCloud,
+    params: JobParams,
+    *,
+    on_event: ProgressCallback | None = None,
+    should_stop: StopRequest | None = None,
+    checkpoint_path: Path | None = None,
+    checkpoint_every: int = 200,
+) -> ConsolidationResult:
+    """Train G on ``cloud`` and synthesise the consolidated cloud.
+
+    Resumes from ``checkpoint_path`` when it exists. Raises JobCanceled when
+    ``should_stop`` asked to stop; ScanError-free: the cloud is already valid.
+    """
+    emit = on_event or (lambda ev: None)
+    p = params.resolved()
+    device = pick_device(p.device)
+    n = len(cloud.points)
+    emit(ProgressEvent(stage=Stage.preparing, max_iterations=p.max_iterations, message="labelling points"))
+    frame = fit_frame(cloud.points)
+    unit = frame.to_unit(cloud.points)
+    labels = label_cloud(cloud, p)
+    balanced = p.mode is not Mode.denoise and MIN_POSITIVES <= labels.sum() <= n - MIN_POSITIVES
+    subset_size = resolve_subset_size(p, n)
+    trainer = Trainer(unit, labels if balanced else None, train_config(p, subset_size), device)
+    outcome = trainer.run(emit, should_stop, checkpoint_path, checkpoint_every)
+    if outcome.stop_reason is StopReason.canceled:
+        raise JobCanceled("training was canceled")
+
+    n_out = p.points or default_output_points(n)
+    emit(_synth_event(outcome, 0, n_out))
+    n_new = max(n_out - n, 0) if p.include_input else n_out
+    rng = np.random.default_rng(p.seed + 2)
+    parts = [] if n_new == 0 else [
+        synthesise(
+            outcome.model, unit, n_new, subset_size, rng, device,
+            autocast=trainer.use_autocast,
+            on_chunk=lambda done, total: emit(_synth_event(outcome, done, total)),
+        )
+    ]
+    if p.include_input:
+        parts.append(unit.astype(np.float32))
+    out_unit = np.concatenate(parts)
+    if len(out_unit) > n_out:
+        out_unit = out_unit[rng.choice(len(out_unit), size=n_out, replace=False)]
+    points = frame.from_unit(out_unit)
+    normals = estimate_normals(points, min(NORMAL_K, len(points) - 1)).astype(np.float32)
+    emit(ProgressEvent(stage=Stage.done, iteration=outcome.iterations, max_iterations=p.max_iterations,
+                       elapsed=outcome.seconds, remaining=0.0, stop_reason=outcome.stop_reason))
+    return ConsolidationResult(
+        points=points,
+        normals=normals,
+        labels=labels,
+        history=outcome.history,
+        stop_reason=outcome.stop_reason,
+        iterations=outcome.iterations,
+        train_seconds=outcome.seconds,
+        resumed_from=outcome.resumed_from,
+        input_points=n,
+        device=str(device),
+        subset_size=subset_size,
+        balanced=balanced,
+        params=p.model_dump(mode="json"),
+    )
+
+
+def _synth_event(outcome, done: int, total: int) -> ProgressEvent:
+    return ProgressEvent(
+        stage=Stage.synthesising,
+        iteration=outcome.iterations,
+        max_iterations=outcome.iterations,
+        elapsed=outcome.seconds,
+        stop_reason=outcome.stop_reason,
+        message=f"{done}/{total} points",
+    )

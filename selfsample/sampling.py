@@ -1,0 +1,117 @@
+"""Disjoint source/target subsets with re-balanced shares of positive points (paper, section 3.3).
+
+Each iteration draws a target T and a source S of ``m`` points each, never
+sharing a point (a shared point would let the network learn the identity).
+T holds ``round(p_target * m)`` positives and S ``round(p_source * m)``
+positives; the rest of each subset is negatives.
+
+Both fractions count *positives*. The paper's prose says the source is
+"p_S percent negative points", but its Bernoulli formulation
+(0 <= p_S <= p_T <= 1, both "the probability for drawing positive points")
+and the reference code (``../shared/reference/NOTES.md``: "a source S with
+fraction p_S of positives") agree on positives, and with the demo values
+(p_T/p_S = 0.85/0.2) that is what makes the source "mostly negative".
+
+When a class runs short -- fewer positives than T asks for, or too few
+left for S after T took its share -- the subset is topped up from the other
+class, so subsets always have exactly ``m`` points. Without labels (or with
+no positives at all, as the denoise mode gives) the two subsets are plain
+uniform random disjoint subsets.
+
+Every draw comes from the caller's ``numpy.random.Generator``, so a seeded
+generator (and its saved state in a checkpoint) reproduces the sequence.
+Each subset is returned in random order: the network's farthest point
+sampling starts at index 0, which must not always be a positive.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+class SubsetSampler:
+    """Draws (source, target) index pairs for one input cloud."""
+
+    def __init__(
+        self,
+        labels: np.ndarray | None,
+        subset_size: int,
+        p_target: float,
+        p_source: float,
+        rng: np.random.Generator,
+        *,
+        n_points: int | None = None,
+    ) -> None:
+        """``n_points`` is needed only when ``labels`` is None (plain random subsets)."""
+        if labels is None:
+            if n_points is None:
+                raise ValueError("without labels, n_points must be given")
+            labels = np.zeros(int(n_points), dtype=bool)
+        labels = np.asarray(labels, dtype=bool).reshape(-1)
+        if n_points is not None and n_points != labels.shape[0]:
+            raise ValueError(f"n_points={n_points} but {labels.shape[0]} labels")
+        n = labels.shape[0]
+        if subset_size < 1 or 2 * subset_size > n:
+            raise ValueError(
+                f"subset_size={subset_size} must be between 1 and half the points ({n // 2}) "
+                "so source and target can be disjoint"
+            )
+        for name, p in (("p_target", p_target), ("p_source", p_source)):
+            if not 0.0 <= p <= 1.0:
+                raise ValueError(f"{name}={p} must lie in [0, 1]")
+        self.subset_size = int(subset_size)
+        self.rng = rng
+        self._positives = np.flatnonzero(labels)
+        self._negatives = np.flatnonzero(~labels)
+        self.target_positives, self.source_positives = self._plan(p_target, p_source)
+
+    @property
+    def n_points(self) -> int:
+        return int(self._positives.size + self._negatives.size)
+
+    @property
+    def balanced(self) -> bool:
+        """False when the draws are plain random subsets (no positives to favour)."""
+        return self._positives.size > 0 and self._negatives.size > 0
+
+    def _plan(self, p_target: float, p_source: float) -> tuple[int, int]:
+        """Positives in T and in S, after topping up whichever class runs short."""
+        m = self.subset_size
+        n_pos, n_neg = self._positives.size, self._negatives.size
+        t_pos = _share(p_target, m, n_pos, n_neg)
+        s_pos = _share(p_source, m, n_pos - t_pos, n_neg - (m - t_pos))
+        return t_pos, s_pos
+
+    def sample(self) -> tuple[np.ndarray, np.ndarray]:
+        """(source, target): two disjoint (m,) int64 index arrays into the input."""
+        m = self.subset_size
+        t_pos, s_pos = self.target_positives, self.source_positives
+        pos = _draw(self.rng, self._positives, t_pos + s_pos)
+        neg = _draw(self.rng, self._negatives, (m - t_pos) + (m - s_pos))
+        target = np.concatenate([pos[:t_pos], neg[: m - t_pos]])
+        source = np.concatenate([pos[t_pos:], neg[m - t_pos :]])
+        return self._shuffled(source), self._shuffled(target)
+
+    def sample_batch(self, batch: int) -> tuple[np.ndarray, np.ndarray]:
+        """(source, target) of shape (batch, m): ``batch`` independent pairs."""
+        pairs = [self.sample() for _ in range(batch)]
+        return np.stack([s for s, _ in pairs]), np.stack([t for _, t in pairs])
+
+    def _shuffled(self, indices: np.ndarray) -> np.ndarray:
+        return indices[self.rng.permutation(indices.size)].astype(np.int64, copy=False)
+
+
+def _share(p: float, m: int, available_pos: int, available_neg: int) -> int:
+    """Positives for a subset of m: round(p*m), topped up so the subset is full."""
+    wanted = int(round(p * m))
+    positives = min(wanted, available_pos)
+    if m - positives > available_neg:  # too few negatives: fill with positives
+        positives = m - available_neg
+    return positives
+
+
+def _draw(rng: np.random.Generator, pool: np.ndarray, count: int) -> np.ndarray:
+    """``count`` distinct members of ``pool`` in random order."""
+    if count == 0:
+        return pool[:0]
+    return pool[rng.choice(pool.size, size=count, replace=False)]

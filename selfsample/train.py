@@ -1,0 +1,289 @@
+"""The training loop: one network per shape, events out, stop request in.
+
+Each iteration draws ``batch_size`` disjoint (source, target) subset pairs
+with the balancing of :mod:`selfsample.sampling`, predicts
+``source + G(source)`` and takes an Adam step on the Chamfer distance to
+the target. A weight average (EMA) of G is what gets evaluated and what
+synthesises: it removes most of the step-to-step jitter of the last
+iterations, which otherwise lands directly in the output points as noise.
+
+Training ends on the first of: the novelty criterion
+(:mod:`selfsample.novelty`), the wall-clock budget, the iteration cap, or
+the caller's stop request. Checkpoints hold everything needed to continue
+bit-for-bit: weights, EMA, optimiser, both RNG states, the criterion and the
+history, so a job moved to another worker resumes where it left off.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from scipy.spatial import cKDTree
+from torch.optim.swa_utils import AveragedModel
+
+from selfsample.chamfer import chamfer
+from selfsample.events import ProgressCallback, ProgressEvent, Stage, StopReason, StopRequest
+from selfsample.network import Generator, NetworkSpec
+from selfsample.novelty import Evaluation, NoveltyCriterion, Verdict
+from selfsample.sampling import SubsetSampler
+
+CHECKPOINT_VERSION = 1
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    subset_size: int
+    batch_size: int
+    lr: float
+    max_iterations: int
+    min_iterations: int
+    time_budget: float
+    eval_interval: int
+    patience: int
+    p_target: float
+    p_source: float
+    seed: int
+    squared_loss: bool = True
+    ema_decay: float = 0.995
+    probes: int = 2
+    lr_factor: float = 0.3
+    lr_drops: int = 2
+    progress_every: int = 10        # iterations between plain progress events
+    autocast: bool | None = None    # None: bf16 on CUDA, off on CPU
+    spec: NetworkSpec = field(default_factory=NetworkSpec)
+
+
+@dataclass
+class TrainOutcome:
+    model: torch.nn.Module          # the weight average, in eval mode
+    stop_reason: StopReason
+    iterations: int
+    seconds: float
+    history: list[dict[str, Any]]
+    resumed_from: int | None
+
+
+def pick_device(name: str) -> torch.device:
+    """``auto`` takes CUDA when present; asking for CUDA without one is an error."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise RuntimeError("device 'cuda' was asked for but no CUDA device is available")
+    return torch.device(name)
+
+
+def warmup_ema(decay: float):
+    """EMA whose decay ramps up as (1 + t) / (10 + t): a plain EMA would
+    still be mostly the random initialisation after a few hundred steps."""
+
+    def update(ema_params, params, num_averaged) -> None:
+        t = float(num_averaged)
+        d = min(decay, (1.0 + t) / (10.0 + t))
+        for e, p in zip(ema_params, params):
+            if e.is_floating_point():
+                e.lerp_(p, 1.0 - d)
+            else:                       # BatchNorm's step counters
+                e.copy_(p)
+
+    return update
+
+
+def mean_spacing(points: np.ndarray) -> float:
+    """Mean distance of a point to its nearest other point; the novelty unit."""
+    d, _ = cKDTree(points).query(points, k=2)
+    return float(max(d[:, 1].mean(), 1e-12))
+
+
+class Trainer:
+    """Trains G on one shape given in the unit frame (see :mod:`selfsample.frame`)."""
+
+    def __init__(
+        self,
+        points: np.ndarray,
+        labels: np.ndarray | None,
+        config: TrainConfig,
+        device: torch.device,
+    ):
+        self.cfg = config
+        self.device = device
+        self.points_np = np.ascontiguousarray(points, dtype=np.float32)
+        self.points = torch.from_numpy(self.points_np).to(device)
+        self.rng = np.random.default_rng(config.seed)
+        torch.manual_seed(config.seed)
+        n = self.points_np.shape[0]
+        self.sampler = SubsetSampler(
+            labels, config.subset_size, config.p_target, config.p_source, self.rng, n_points=n
+        )
+        self.model = Generator(config.spec).to(device)
+        self.ema = AveragedModel(self.model, multi_avg_fn=warmup_ema(config.ema_decay), use_buffers=True)
+        self.opt = torch.optim.Adam(self.model.parameters(), lr=config.lr)
+        self.criterion = NoveltyCriterion(config.patience, config.min_iterations, lr_drops=config.lr_drops)
+        self.use_autocast = device.type == "cuda" if config.autocast is None else config.autocast
+        # Probes come from their own RNG so they do not depend on how far
+        # training got; the training RNG stays untouched by evaluation.
+        probe_sampler = SubsetSampler(
+            labels, config.subset_size, config.p_target, config.p_source, np.random.default_rng(config.seed + 1),
+            n_points=n,
+        )
+        src, tgt = probe_sampler.sample_batch(config.probes)
+        self.probe_src = self.points[torch.from_numpy(src).to(device)]
+        self.probe_tgt = self.points[torch.from_numpy(tgt).to(device)]
+        self.tree = cKDTree(self.points_np)
+        self.spacing = mean_spacing(self.points_np)
+        self.prev_probe_out: torch.Tensor | None = None
+        self.iteration = 0
+        self.elapsed_before = 0.0
+        self.history: list[dict[str, Any]] = []
+        self.resumed_from: int | None = None
+
+    # ---- one step -------------------------------------------------------
+    def step(self) -> float:
+        src_idx, tgt_idx = self.sampler.sample_batch(self.cfg.batch_size)
+        src = self.points[torch.from_numpy(src_idx).to(self.device)]
+        tgt = self.points[torch.from_numpy(tgt_idx).to(self.device)]
+        self.model.train()
+        self.opt.zero_grad(set_to_none=True)
+        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.use_autocast):
+            offsets = self.model(src)
+        loss = chamfer(src + offsets.float(), tgt, squared=self.cfg.squared_loss)
+        loss.backward()
+        self.opt.step()
+        self.ema.update_parameters(self.model)
+        self.iteration += 1
+        return float(loss.detach())
+
+    @torch.no_grad()
+    def evaluate(self, train_loss: float) -> Evaluation:
+        net = self.ema.module
+        net.eval()
+        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.use_autocast):
+            offsets = net(self.probe_src)
+        out = self.probe_src + offsets.float()
+        probe_loss = float(chamfer(out, self.probe_tgt, squared=self.cfg.squared_loss))
+        flat = out.reshape(-1, 3).cpu().numpy()
+        dist, _ = self.tree.query(flat, k=1, workers=-1)
+        novelty = float(dist.mean() / self.spacing)
+        drift = 0.0
+        if self.prev_probe_out is not None:
+            drift = float((out - self.prev_probe_out).norm(dim=-1).mean() / self.spacing)
+        self.prev_probe_out = out
+        return Evaluation(self.iteration, train_loss, probe_loss, novelty, drift)
+
+    # ---- the loop -------------------------------------------------------
+    def run(
+        self,
+        on_event: ProgressCallback | None = None,
+        should_stop: StopRequest | None = None,
+        checkpoint_path: Path | None = None,
+        checkpoint_every: int = 200,
+    ) -> TrainOutcome:
+        cfg = self.cfg
+        emit = on_event or (lambda ev: None)
+        if checkpoint_path is not None and Path(checkpoint_path).exists():
+            self.load_checkpoint(Path(checkpoint_path))
+        start = time.monotonic()
+        losses: list[float] = []
+        last = self.history[-1] if self.history else None
+        reason: StopReason | None = None
+        while reason is None:
+            elapsed = self.elapsed_before + time.monotonic() - start
+            if should_stop is not None and should_stop():
+                reason = StopReason.canceled
+                break
+            if self.iteration >= cfg.max_iterations:
+                reason = StopReason.max_iterations
+                break
+            if elapsed >= cfg.time_budget:
+                reason = StopReason.time_budget
+                break
+            losses.append(self.step())
+            if self.iteration % cfg.eval_interval == 0:
+                ev = self.evaluate(float(np.mean(losses)))
+                losses.clear()
+                last = ev.to_dict()
+                self.history.append(last)
+                verdict = self.criterion.update(ev)
+                if verdict is Verdict.lower_lr:
+                    for group in self.opt.param_groups:
+                        group["lr"] *= cfg.lr_factor
+                elif verdict is Verdict.stop:
+                    reason = StopReason.converged
+            if checkpoint_path is not None and self.iteration % checkpoint_every == 0:
+                self.save_checkpoint(Path(checkpoint_path), self.elapsed_before + time.monotonic() - start)
+            if self.iteration % cfg.progress_every == 0 or reason is not None:
+                emit(self._event(start, losses, last, reason))
+        seconds = self.elapsed_before + time.monotonic() - start
+        emit(self._event(start, losses, last, reason))
+        if checkpoint_path is not None and reason is not StopReason.canceled:
+            self.save_checkpoint(Path(checkpoint_path), seconds)
+        self.ema.module.eval()
+        return TrainOutcome(self.ema.module, reason, self.iteration, seconds, list(self.history), self.resumed_from)
+
+    def _event(self, start: float, losses: list[float], last: dict | None, reason: StopReason | None) -> ProgressEvent:
+        cfg = self.cfg
+        elapsed = self.elapsed_before + time.monotonic() - start
+        done_here = max(self.iteration - (self.resumed_from or 0), 1)
+        per_iter = (time.monotonic() - start) / done_here
+        remaining = min(cfg.time_budget - elapsed, (cfg.max_iterations - self.iteration) * per_iter)
+        loss = float(np.mean(losses)) if losses else (last["loss"] if last else None)
+        return ProgressEvent(
+            stage=Stage.training,
+            iteration=self.iteration,
+            max_iterations=cfg.max_iterations,
+            loss=loss,
+            novelty=last["novelty"] if last else None,
+            elapsed=elapsed,
+            remaining=0.0 if reason else max(remaining, 0.0),
+            stop_reason=reason,
+        )
+
+    # ---- checkpoints ----------------------------------------------------
+    def _fingerprint(self) -> dict[str, Any]:
+        return {
+            "version": CHECKPOINT_VERSION,
+            "n_points": int(self.points_np.shape[0]),
+            "subset_size": self.cfg.subset_size,
+            "seed": self.cfg.seed,
+        }
+
+    def save_checkpoint(self, path: Path, elapsed: float) -> None:
+        state = {
+            "fingerprint": self._fingerprint(),
+            "model": self.model.state_dict(),
+            "ema": self.ema.state_dict(),
+            "opt": self.opt.state_dict(),
+            "iteration": self.iteration,
+            "elapsed": elapsed,
+            "torch_rng": torch.get_rng_state(),
+            "np_rng": self.rng.bit_generator.state,
+            "criterion": self.criterion.state_dict(),
+            "history": self.history,
+            "prev_probe_out": None if self.prev_probe_out is None else self.prev_probe_out.cpu(),
+        }
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+        torch.save(state, tmp)
+        os.replace(tmp, path)
+
+    def load_checkpoint(self, path: Path) -> None:
+        state = torch.load(path, map_location=self.device, weights_only=False)
+        if state.get("fingerprint") != self._fingerprint():
+            raise ValueError(f"checkpoint {path} belongs to another input or configuration")
+        self.model.load_state_dict(state["model"])
+        self.ema.load_state_dict(state["ema"])
+        self.opt.load_state_dict(state["opt"])
+        self.iteration = state["iteration"]
+        self.elapsed_before = state["elapsed"]
+        torch.set_rng_state(state["torch_rng"])
+        self.rng.bit_generator.state = state["np_rng"]
+        self.criterion.load_state_dict(state["criterion"])
+        self.history = list(state["history"])
+        prev = state["prev_probe_out"]
+        self.prev_probe_out = None if prev is None else prev.to(self.device)
+        self.resumed_from = self.iteration

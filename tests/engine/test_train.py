@@ -1,0 +1,96 @@
+"""The training loop: stop reasons, events, checkpoints and exact resume."""
+
+import numpy as np
+import pytest
+import torch
+
+from selfsample.events import Stage, StopReason
+from selfsample.train import TrainConfig, Trainer, pick_device
+
+from tests.engine.conftest import cube_surface
+
+
+def config(**over) -> TrainConfig:
+    base = dict(subset_size=256, batch_size=2, lr=2e-3, max_iterations=20, min_iterations=0,
+                time_budget=1e9, eval_interval=5, patience=50, p_target=0.85, p_source=0.2, seed=3)
+    base.update(over)
+    return TrainConfig(**base)
+
+
+def make(cfg: TrainConfig) -> Trainer:
+    pts = cube_surface(1200, noise=0.01, seed=1) / np.sqrt(3)
+    labels = np.zeros(len(pts), dtype=bool)
+    labels[::3] = True
+    return Trainer(pts, labels, cfg, torch.device("cpu"))
+
+
+def weights(t: Trainer) -> torch.Tensor:
+    return torch.cat([p.detach().flatten() for p in t.ema.module.parameters()])
+
+
+def test_stops_at_max_iterations_and_reports_events_in_order():
+    events = []
+    out = make(config(max_iterations=12)).run(on_event=events.append)
+    assert out.stop_reason is StopReason.max_iterations
+    assert out.iterations == 12
+    iters = [e.iteration for e in events]
+    assert iters == sorted(iters) and iters[-1] == 12
+    assert all(e.stage is Stage.training for e in events)
+    assert events[-1].stop_reason is StopReason.max_iterations
+    assert len(out.history) == 2 and out.history[-1]["iteration"] == 10
+
+
+def test_stops_when_the_caller_asks():
+    calls = {"n": 0}
+
+    def should_stop() -> bool:
+        calls["n"] += 1
+        return calls["n"] > 4
+
+    out = make(config(max_iterations=1000)).run(should_stop=should_stop)
+    assert out.stop_reason is StopReason.canceled
+    assert out.iterations == 4
+
+
+def test_stops_at_the_time_budget():
+    out = make(config(max_iterations=10**6, time_budget=1.0)).run()
+    assert out.stop_reason is StopReason.time_budget
+    assert 1.0 <= out.seconds < 5.0
+
+
+def test_training_is_reproducible_with_the_same_seed():
+    a, b = make(config()), make(config())
+    a.run(), b.run()
+    assert torch.equal(weights(a), weights(b))
+
+
+def test_resume_from_a_checkpoint_continues_exactly_where_it_left_off(tmp_path):
+    straight = make(config(max_iterations=20))
+    straight.run()
+
+    ckpt = tmp_path / "run.ckpt"
+    first = make(config(max_iterations=10))
+    first.run(checkpoint_path=ckpt, checkpoint_every=5)
+    second = make(config(max_iterations=20))
+    out = second.run(checkpoint_path=ckpt, checkpoint_every=5)
+
+    assert out.resumed_from == 10
+    assert out.iterations == 20
+    assert torch.equal(weights(straight), weights(second))
+    assert [h["iteration"] for h in out.history] == [5, 10, 15, 20]
+
+
+def test_a_checkpoint_of_another_input_is_refused(tmp_path):
+    ckpt = tmp_path / "run.ckpt"
+    make(config(max_iterations=5)).run(checkpoint_path=ckpt, checkpoint_every=5)
+    other = Trainer(cube_surface(900, seed=2), None, config(max_iterations=5), torch.device("cpu"))
+    with pytest.raises(ValueError, match="another input"):
+        other.run(checkpoint_path=ckpt)
+
+
+def test_asking_for_cuda_without_one_is_a_clear_error():
+    if torch.cuda.is_available():
+        pytest.skip("this machine has CUDA")
+    with pytest.raises(RuntimeError, match="no CUDA device"):
+        pick_device("cuda")
+    assert pick_device("auto").type == "cpu"
