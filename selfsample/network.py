@@ -40,6 +40,7 @@ class LevelSpec:
     ratio: float
     k: int
     mlp: tuple[int, ...]
+    pair_layers: int = 3      # MLP layers evaluated per (centre, neighbour) pair
 
 
 @dataclass(frozen=True)
@@ -62,7 +63,7 @@ class SharedMLP(nn.Module):
 
     def __init__(self, widths: tuple[int, ...]):
         super().__init__()
-        layers: list[nn.Module] = []
+        layers: list[nn.Module] = []   # widths of length 1: the identity
         for c_in, c_out in zip(widths[:-1], widths[1:]):
             layers += [nn.Linear(c_in, c_out, bias=False), nn.BatchNorm1d(c_out), nn.ReLU(inplace=True)]
         self.layers = nn.Sequential(*layers)
@@ -79,10 +80,26 @@ def _neighbour_scale(rel: torch.Tensor) -> torch.Tensor:
 
 
 class SetAbstraction(nn.Module):
+    """Group k neighbours of each centre, run a shared MLP on each pair, max-pool.
+
+    The first pair layer ``W [rel; f_j]`` is split into ``W_f f_j + W_r rel``:
+    ``W_f f_j`` is computed once per point and gathered, rather than once
+    per (centre, neighbour) pair -- the same function for k times less
+    work. Only the first ``spec.pair_layers`` widths run per pair; the rest
+    run per centre after pooling (``pair_layers = len(mlp)`` is the
+    original PointNet++ layer).
+    """
+
     def __init__(self, spec: LevelSpec, in_channels: int):
         super().__init__()
         self.spec = spec
-        self.mlp = SharedMLP((in_channels + 3, *spec.mlp))
+        widths = spec.mlp
+        n_pair = max(1, min(spec.pair_layers, len(widths)))
+        self.point_proj = nn.Linear(in_channels, widths[0], bias=False)
+        self.rel_proj = nn.Linear(3, widths[0], bias=False)
+        self.first_norm = nn.Sequential(nn.BatchNorm1d(widths[0]), nn.ReLU(inplace=True))
+        self.pair_mlp = SharedMLP(widths[:n_pair])
+        self.centre_mlp = SharedMLP(widths[n_pair - 1 :])
 
     def forward(self, xyz: torch.Tensor, feat: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(B, N, 3), (B, N, C) -> centres (B, M, 3), features (B, M, C')."""
@@ -92,8 +109,11 @@ class SetAbstraction(nn.Module):
         idx = knn(centres, xyz, k)                               # (B, M, k)
         rel = gather(xyz, idx) - centres.unsqueeze(2)            # (B, M, k, 3)
         rel = rel / _neighbour_scale(rel)
-        h = self.mlp(torch.cat([rel, gather(feat, idx)], dim=-1))
-        return centres, h.max(dim=2).values
+        h = gather(self.point_proj(feat), idx) + self.rel_proj(rel)
+        c = h.shape[-1]
+        h = self.first_norm(h.reshape(-1, c)).reshape(h.shape)
+        h = self.pair_mlp(h).max(dim=2).values
+        return centres, self.centre_mlp(h)
 
 
 class FeaturePropagation(nn.Module):

@@ -20,6 +20,7 @@ from selfsample.frame import fit_frame
 from selfsample.io import PointCloud
 from selfsample.labels import estimate_normals, label_points
 from selfsample.params import JobParams, Mode, default_output_points, default_subset_size
+from selfsample.sampling import SubsetSampler
 from selfsample.synthesis import synthesise
 from selfsample.train import TrainConfig, Trainer, pick_device
 
@@ -113,9 +114,10 @@ def consolidate(
     emit(_synth_event(outcome, 0, n_out))
     n_new = max(n_out - n, 0) if p.include_input else n_out
     rng = np.random.default_rng(p.seed + 2)
+    sources = SubsetSampler(labels if balanced else None, subset_size, p.p_target, p.p_source, rng, n_points=n)
     parts = [] if n_new == 0 else [
         synthesise(
-            outcome.model, unit, n_new, subset_size, rng, device,
+            outcome.model, unit, n_new, sources, device,
             autocast=trainer.use_autocast,
             on_chunk=lambda done, total: emit(_synth_event(outcome, done, total)),
         )

@@ -1,7 +1,13 @@
 """Synthesis: any number of consolidated points from a trained G.
 
-The paper's inference (section 3.4): random subsets of the input go
-through G and the displaced points are concatenated. Every subset gives
+The paper's inference (section 3.4): subsets of the input go through G
+and the displaced points are concatenated.
+
+The subsets are drawn like the *training sources* (p_S positives), not
+uniformly. G only ever saw source-distributed subsets; fed uniform ones
+in sharp mode it displaced points past the edges (measured on a noisy
+cube after 300 iterations: mean distance to the true surface 0.065 with
+uniform subsets, 0.015 with source-distributed ones, input 0.016). Every subset gives
 different offsets for the same input point (G sees different neighbours),
 so more subsets mean more coverage, not duplicates. Subsets are processed
 ``batch`` at a time and written into one preallocated array, so memory is
@@ -15,14 +21,15 @@ from typing import Callable
 import numpy as np
 import torch
 
+from selfsample.sampling import SubsetSampler
+
 
 @torch.no_grad()
 def synthesise(
     model: torch.nn.Module,
     points: np.ndarray,
     n_out: int,
-    subset_size: int,
-    rng: np.random.Generator,
+    sources: SubsetSampler,
     device: torch.device,
     batch: int = 4,
     autocast: bool = False,
@@ -30,27 +37,28 @@ def synthesise(
 ) -> np.ndarray:
     """(N, 3) unit-frame input -> (n_out, 3) float32 synthesised points.
 
-    Exactly ``n_out`` points come back: the last batch is trimmed at random
-    so no region is favoured. ``on_chunk(done, total)`` reports progress.
+    ``sources`` is a sampler built like the training one (its RNG drives
+    the draw). Exactly ``n_out`` points come back: the last batch is
+    trimmed at random so no region is favoured. ``on_chunk(done, total)``
+    reports progress.
     """
     if n_out < 1:
         raise ValueError("n_out must be positive")
-    n = points.shape[0]
-    m = min(subset_size, n)
     model.eval()
+    m = sources.subset_size
     src_all = torch.from_numpy(np.ascontiguousarray(points, dtype=np.float32)).to(device)
     out = np.empty((n_out, 3), dtype=np.float32)
     done = 0
     while done < n_out:
         b = min(batch, -(-(n_out - done) // m))
-        idx = np.stack([rng.choice(n, size=m, replace=False) for _ in range(b)])
+        idx = sources.sample_batch(b)[0]
         src = src_all[torch.from_numpy(idx).to(device)]
         with torch.autocast(device.type, dtype=torch.bfloat16, enabled=autocast):
             offsets = model(src)
         pred = (src + offsets.float()).reshape(-1, 3).cpu().numpy()
         take = min(pred.shape[0], n_out - done)
         if take < pred.shape[0]:
-            pred = pred[rng.choice(pred.shape[0], size=take, replace=False)]
+            pred = pred[sources.rng.choice(pred.shape[0], size=take, replace=False)]
         out[done : done + take] = pred
         done += take
         if on_chunk is not None:

@@ -1,0 +1,119 @@
+"""Speed benchmark: training iterations per second and peak memory per subset size,
+and the wall time to stop on ../shared/data/anchor.xyz.
+
+    python -m benchmarks.bench_speed                       # CPU (and CUDA when present)
+    python -m benchmarks.bench_speed --sizes 2048,4096 --iterations 20
+    python -m benchmarks.bench_speed --anchor --budget 300  # time to stop on anchor.xyz
+
+Each (device, size) runs in its own subprocess so its peak memory is its
+own: the resident set (ru_maxrss) on CPU, torch's allocator peak on CUDA.
+The figures print as one table, side by side, for one machine at a time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+ANCHOR = REPO.parent / "shared" / "data" / "anchor.xyz"
+
+
+def measure(device: str, size: int, iterations: int, batch: int, threads: int | None) -> dict:
+    """Runs in the child: time ``iterations`` steps after two warm-up steps."""
+    import numpy as np
+    import torch
+
+    from selfsample.train import TrainConfig, Trainer
+
+    if threads:
+        torch.set_num_threads(threads)
+    rng = np.random.default_rng(0)
+    n = 2 * size + 16
+    pts = rng.normal(size=(n, 3))
+    pts /= np.linalg.norm(pts, axis=1, keepdims=True)          # a unit sphere
+    labels = rng.random(n) < 0.3
+    cfg = TrainConfig(subset_size=size, batch_size=batch, lr=1e-3, max_iterations=10**9, min_iterations=0,
+                      time_budget=1e9, eval_interval=10**9, patience=10, p_target=0.85, p_source=0.2, seed=0)
+    trainer = Trainer(pts, labels, cfg, torch.device(device))
+    for _ in range(2):
+        trainer.step()
+    if device == "cuda":
+        torch.cuda.synchronize()
+        torch.cuda.reset_peak_memory_stats()
+    start = time.perf_counter()
+    for _ in range(iterations):
+        trainer.step()
+    if device == "cuda":
+        torch.cuda.synchronize()
+    seconds = time.perf_counter() - start
+    peak = (torch.cuda.max_memory_allocated() if device == "cuda"
+            else resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024)
+    return {"device": device, "subset": size, "batch": batch, "it_per_s": iterations / seconds,
+            "ms_per_it": 1000 * seconds / iterations, "peak_mib": peak / 2**20,
+            "threads": torch.get_num_threads()}
+
+
+def run_child(device: str, size: int, iterations: int, batch: int, threads: int | None) -> dict:
+    cmd = [sys.executable, "-m", "benchmarks.bench_speed", "--child", device, str(size),
+           "--iterations", str(iterations), "--batch", str(batch)]
+    if threads:
+        cmd += ["--threads", str(threads)]
+    out = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def time_to_stop(budget: float, device: str) -> None:
+    from selfsample.io import read_scan
+    from selfsample.params import JobParams
+    from selfsample.pipeline import consolidate
+
+    if not ANCHOR.exists():
+        print(f"skipped: {ANCHOR} not found")
+        return
+    cloud = read_scan(ANCHOR)
+    start = time.perf_counter()
+    result = consolidate(cloud, JobParams(mode="sharp", time_budget=budget, device=device))
+    total = time.perf_counter() - start
+    print(f"anchor.xyz ({len(cloud.points)} points, sharp, budget {budget:.0f} s, {result.device}): "
+          f"stop reason {result.stop_reason.value} after {result.iterations} iterations, "
+          f"training {result.train_seconds:.1f} s, total with labels and synthesis {total:.1f} s, "
+          f"{len(result.points)} points out")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--child", nargs=2, metavar=("DEVICE", "SIZE"), help=argparse.SUPPRESS)
+    ap.add_argument("--sizes", default="2048,4096,8192,16384")
+    ap.add_argument("--iterations", type=int, default=10)
+    ap.add_argument("--batch", type=int, default=2)
+    ap.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's)")
+    ap.add_argument("--anchor", action="store_true", help="also time a full run to stop on anchor.xyz")
+    ap.add_argument("--budget", type=float, default=300.0, help="time budget of the anchor run")
+    args = ap.parse_args()
+    if args.child:
+        device, size = args.child
+        print(json.dumps(measure(device, int(size), args.iterations, args.batch, args.threads)))
+        return
+
+    import torch
+
+    devices = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
+    print(f"{'device':6} {'subset':>7} {'batch':>5} {'threads':>7} {'it/s':>8} {'ms/it':>8} {'peak MiB':>9}")
+    for device in devices:
+        for size in (int(s) for s in args.sizes.split(",")):
+            r = run_child(device, size, args.iterations, args.batch, args.threads)
+            print(f"{r['device']:6} {r['subset']:7d} {r['batch']:5d} {r['threads']:7d} "
+                  f"{r['it_per_s']:8.2f} {r['ms_per_it']:8.1f} {r['peak_mib']:9.0f}", flush=True)
+    if args.anchor:
+        for device in devices:
+            time_to_stop(args.budget, device)
+
+
+if __name__ == "__main__":
+    main()

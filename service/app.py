@@ -1,0 +1,142 @@
+"""The FastAPI application: ``create_app(settings)`` wires settings, Redis, storage, routes.
+
+The app holds no job state of its own (records live in Redis, files in the
+storage), so any number of API processes can serve the same queue. Errors
+leave as JSON with a ``detail`` a person can read: a 4xx says what to fix, a
+lost Redis or storage is a 503 saying which, and nothing else ever shows a
+traceback (the log has it).
+"""
+
+from __future__ import annotations
+
+import logging
+from contextlib import asynccontextmanager
+from typing import AsyncIterator
+
+from fastapi import FastAPI, Request
+from fastapi.responses import JSONResponse
+from redis import Redis
+from redis.asyncio import Redis as AsyncRedis
+from redis.exceptions import ConnectionError as RedisConnectionError
+from redis.exceptions import TimeoutError as RedisTimeoutError
+
+import selfsample
+from worker import queue as jobqueue
+from worker.records import JobRecords
+from worker.settings import Settings, get_settings
+from worker.storage import StorageError, open_storage
+
+from service.context import Services
+from service.metrics import Metrics, MetricsMiddleware
+from service.routes import health, jobs
+
+log = logging.getLogger("selfsample.service")
+
+DESCRIPTION = """
+Consolidates 3D point-cloud scans with *Self-Sampling for Neural Point Cloud
+Consolidation* (Metzer et al., 2021). POST a scan to `/v1/jobs`, follow the
+job at `/v1/jobs/{id}` (or its `/events` stream), download `/result`.
+Send the API key in the `X-API-Key` header.
+"""
+
+
+class ConfigError(RuntimeError):
+    """The settings cannot run an API (the message says which variable to set)."""
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    settings = settings or get_settings()
+    if not settings.redis_url:
+        raise ConfigError("SELFSAMPLE_REDIS_URL is not set (or run `selfsample serve`, which embeds a Redis)")
+    if not settings.auth_enabled and not settings.allow_anonymous:
+        raise ConfigError(
+            "no API keys: set SELFSAMPLE_API_KEYS=key1,key2 (or SELFSAMPLE_ALLOW_ANONYMOUS=true "
+            "for a single machine nobody else can reach)"
+        )
+    svc = _services(settings)
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        if not settings.auth_enabled:
+            log.warning("API keys are OFF: anyone who can reach this port can submit and delete jobs")
+        yield
+        await svc.aredis.aclose()
+        svc.redis.close()
+
+    app = FastAPI(
+        title="selfsample",
+        version=selfsample.__version__,
+        description=DESCRIPTION,
+        lifespan=lifespan,
+    )
+    app.state.settings = settings
+    app.state.services = svc
+    app.add_middleware(MetricsMiddleware, metrics=svc.metrics)
+    app.include_router(health.router)
+    app.include_router(jobs.router)
+    app.add_exception_handler(RedisConnectionError, _redis_down)
+    app.add_exception_handler(RedisTimeoutError, _redis_down)
+    app.add_exception_handler(StorageError, _storage_failed)
+    _handle_s3_errors(app)
+    app.add_exception_handler(Exception, _unexpected)
+    _mount_dashboard(app)
+    return app
+
+
+def _services(settings: Settings) -> Services:
+    conn = Redis.from_url(settings.redis_url, health_check_interval=30, socket_timeout=10)
+    records = JobRecords(conn, settings.redis_prefix)
+    metrics = Metrics()
+    metrics.watch_queue(
+        lambda: (
+            records.count_by_state(),
+            jobqueue.queued_count(conn, settings),
+            jobqueue.live_workers(conn, settings),
+        )
+    )
+    return Services(
+        settings=settings,
+        redis=conn,
+        aredis=AsyncRedis.from_url(settings.redis_url, health_check_interval=30),
+        records=records,
+        storage=open_storage(settings.storage_url),
+        metrics=metrics,
+    )
+
+
+def _mount_dashboard(app: FastAPI) -> None:
+    """The operators' dashboard and its preview route, where that part is installed."""
+    try:
+        from service.routes import preview
+    except ImportError:
+        pass
+    else:
+        app.include_router(preview.router)
+    try:
+        from service.dashboard import mount_dashboard
+    except ImportError:
+        return
+    mount_dashboard(app)
+
+
+def _handle_s3_errors(app: FastAPI) -> None:
+    try:
+        from worker.storage_s3 import S3StorageError
+    except ImportError:
+        return
+    app.add_exception_handler(S3StorageError, _storage_failed)
+
+
+async def _redis_down(request: Request, exc: Exception) -> JSONResponse:
+    log.error("Redis unreachable: %s", exc)
+    return JSONResponse({"detail": "the job database (Redis) is unreachable; try again shortly"}, 503)
+
+
+async def _storage_failed(request: Request, exc: Exception) -> JSONResponse:
+    log.error("storage failed: %s", exc)
+    return JSONResponse({"detail": f"the file storage failed: {exc}"}, 503)
+
+
+async def _unexpected(request: Request, exc: Exception) -> JSONResponse:
+    log.exception("unhandled error on %s %s", request.method, request.url.path)
+    return JSONResponse({"detail": "internal server error; the server log has the details"}, 500)

@@ -1,0 +1,1 @@
+"""The API's routers: ``jobs`` (the /v1 resource) and ``health`` (probes, metrics, limits)."""

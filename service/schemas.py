@@ -1,0 +1,165 @@
+"""The API's resources as pydantic models: what clients get, and what OpenAPI documents.
+
+A job resource is derived from the worker's :class:`~worker.records.JobRecord`
+by :func:`job_view`; storage keys and other internals stay out of it.
+"""
+
+from __future__ import annotations
+
+from datetime import datetime, timezone
+from typing import Any
+
+from pydantic import BaseModel, Field
+
+from worker.records import JobRecord, JobState
+
+
+class Progress(BaseModel):
+    stage: str | None = None
+    iteration: int = 0
+    max_iterations: int = 0
+    fraction: float | None = Field(None, description="iteration / max_iterations")
+    loss: float | None = None
+    novelty: float | None = None
+    elapsed: float = Field(0.0, description="seconds of training so far")
+    remaining: float | None = Field(None, description="estimated seconds of training left")
+    stop_reason: str | None = None
+    message: str | None = None
+
+
+class InputSummary(BaseModel):
+    filename: str | None = None
+    format: str | None = None
+    points: int | None = None
+    has_normals: bool | None = None
+    bytes: int | None = None
+    sha256: str | None = None
+    bbox_min: list[float] | None = None
+    bbox_max: list[float] | None = None
+
+
+class ResultSummary(BaseModel):
+    points: int
+    input_points: int
+    positives: int = Field(description="input points labelled positive (sharp / sparse)")
+    iterations: int
+    stop_reason: str | None
+    train_seconds: float
+    resumed_from: int | None = Field(None, description="iteration a resumed run started from")
+    device: str
+    bbox_min: list[float] | None = None
+    bbox_max: list[float] | None = None
+    files: dict[str, int] = Field(default_factory=dict, description="artefact name -> bytes")
+
+
+class LogEntry(BaseModel):
+    at: datetime
+    state: str
+    message: str | None = None
+
+
+class JobLinks(BaseModel):
+    self: str
+    events: str
+    cancel: str
+    result_ply: str
+    result_xyz: str
+    labels: str
+    curve: str
+    preview_input: str
+    preview_result: str
+
+
+class JobView(BaseModel):
+    id: str
+    state: JobState
+    label: str | None = None
+    created_at: datetime
+    updated_at: datetime
+    started_at: datetime | None = None
+    finished_at: datetime | None = None
+    params: dict[str, Any] = Field(description="the job parameters as submitted (null: the mode's default)")
+    input: InputSummary
+    progress: Progress | None = None
+    result: ResultSummary | None = None
+    error: str | None = Field(None, description="why the job failed, for a person")
+    cancel_requested: bool = False
+    attempts: int = Field(0, description="times a worker started this job")
+    resumed_from: int | None = None
+    log: list[LogEntry] = Field(default_factory=list)
+    links: JobLinks
+
+
+class JobList(BaseModel):
+    items: list[JobView]
+    total: int
+    offset: int
+    limit: int
+    next_offset: int | None
+
+
+class Info(BaseModel):
+    version: str
+    auth: bool
+    max_upload_bytes: int
+    max_points: int
+    max_output_points: int
+    job_timeout: int
+    formats: list[str]
+
+
+class Ready(BaseModel):
+    ready: bool
+    redis: bool
+    storage: bool
+    workers: int
+    queued: int | None = None
+    problems: list[str] = Field(default_factory=list)
+
+
+def _time(ts: float | None) -> datetime | None:
+    return None if ts is None else datetime.fromtimestamp(ts, tz=timezone.utc)
+
+
+def job_links(job_id: str) -> JobLinks:
+    base = f"/v1/jobs/{job_id}"
+    return JobLinks(
+        self=base,
+        events=f"{base}/events",
+        cancel=f"{base}/cancel",
+        result_ply=f"{base}/result?format=ply",
+        result_xyz=f"{base}/result?format=xyz",
+        labels=f"{base}/artifacts/labels",
+        curve=f"{base}/artifacts/curve",
+        preview_input=f"{base}/artifacts/preview_input",
+        preview_result=f"{base}/artifacts/preview_result",
+    )
+
+
+def job_view(record: JobRecord) -> JobView:
+    inp = {k: v for k, v in record.input.items() if k in InputSummary.model_fields}
+    result = None
+    if record.result:
+        result = ResultSummary(
+            **{k: v for k, v in record.result.items() if k in ResultSummary.model_fields and k != "files"},
+            files={name: f.get("bytes", 0) for name, f in record.result.get("files", {}).items()},
+        )
+    return JobView(
+        id=record.id,
+        state=record.state,
+        label=record.label,
+        created_at=_time(record.created_at),
+        updated_at=_time(record.updated_at),
+        started_at=_time(record.started_at),
+        finished_at=_time(record.finished_at),
+        params=record.params,
+        input=InputSummary(**inp),
+        progress=Progress(**record.progress) if record.progress else None,
+        result=result,
+        error=record.error,
+        cancel_requested=record.cancel_requested,
+        attempts=record.attempts,
+        resumed_from=record.resumed_from,
+        log=[LogEntry(at=_time(e["at"]), state=e["state"], message=e.get("message")) for e in record.log],
+        links=job_links(record.id),
+    )

@@ -1,0 +1,83 @@
+"""The selfsample command line, run as a user runs it: a real subprocess."""
+
+import subprocess
+import sys
+
+import numpy as np
+import plyfile
+import pytest
+
+from tests.engine.conftest import cube_surface
+
+
+def selfsample(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "selfsample.cli", *args],
+                          capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.fixture
+def cube_xyz(tmp_path):
+    path = tmp_path / "cube.xyz"
+    np.savetxt(path, cube_surface(1500, noise=0.01, seed=4))
+    return path
+
+
+def test_consolidate_writes_the_requested_number_of_points_with_normals(tmp_path, cube_xyz):
+    out = tmp_path / "out.ply"
+    r = selfsample("consolidate", str(cube_xyz), "-o", str(out), "--max-iterations", "30",
+                   "--min-iterations", "0", "--points", "2500", "--seed", "1")
+    assert r.returncode == 0, r.stderr
+    vertex = plyfile.PlyData.read(str(out))["vertex"]
+    assert vertex.count == 2500
+    assert {"x", "y", "z", "nx", "ny", "nz"} <= set(vertex.data.dtype.names)
+    assert "stop reason: max_iterations" in r.stderr
+    assert "points in: 1500; points out: 2500" in r.stderr
+
+
+def test_consolidate_to_xyz_follows_the_output_extension(tmp_path, cube_xyz):
+    out = tmp_path / "out.xyz"
+    r = selfsample("consolidate", str(cube_xyz), "-o", str(out), "--max-iterations", "10",
+                   "--min-iterations", "0", "--points", "700", "--mode", "denoise")
+    assert r.returncode == 0, r.stderr
+    assert np.loadtxt(out).shape == (700, 6)
+
+
+def test_bad_input_file_exits_non_zero_with_one_line_and_no_output(tmp_path):
+    bad = tmp_path / "bad.xyz"
+    bad.write_text("1 2 3\n4 5\n")
+    out = tmp_path / "out.ply"
+    r = selfsample("consolidate", str(bad), "-o", str(out))
+    assert r.returncode == 2
+    assert "Traceback" not in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+    assert r.stderr.startswith("selfsample: error:")
+    assert not out.exists()
+
+
+def test_invalid_job_parameter_is_named_in_the_error(tmp_path, cube_xyz):
+    r = selfsample("consolidate", str(cube_xyz), "-o", str(tmp_path / "o.ply"), "--p-target", "1.5")
+    assert r.returncode == 2
+    assert "p_target" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_unknown_output_extension_fails_before_training(tmp_path, cube_xyz):
+    r = selfsample("consolidate", str(cube_xyz), "-o", str(tmp_path / "o.obj"))
+    assert r.returncode == 2
+    assert "Traceback" not in r.stderr
+
+
+def test_labels_writes_the_input_with_a_label_property(tmp_path, cube_xyz):
+    out = tmp_path / "labels.ply"
+    r = selfsample("labels", str(cube_xyz), "-o", str(out), "--mode", "sharp")
+    assert r.returncode == 0, r.stderr
+    vertex = plyfile.PlyData.read(str(out))["vertex"]
+    assert vertex.count == 1500
+    labels = np.asarray(vertex["label"])
+    assert set(np.unique(labels)) <= {0, 1} and 0 < labels.mean() < 1
+    assert "positive" in r.stderr
+
+
+def test_labels_refuses_an_output_that_cannot_hold_labels(tmp_path, cube_xyz):
+    r = selfsample("labels", str(cube_xyz), "-o", str(tmp_path / "labels.xyz"))
+    assert r.returncode == 2
+    assert ".ply" in r.stderr

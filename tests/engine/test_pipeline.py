@@ -1,0 +1,79 @@
+"""End to end: the method works on a noisy cube in a few hundred iterations.
+
+The cube has a known surface, so "better" is measured, not eyeballed:
+distance of every output point to the true surface, and the share of
+points that lie near the cube's 12 edges.
+"""
+
+import numpy as np
+import pytest
+
+from selfsample.events import Stage, StopReason
+from selfsample.io import PointCloud
+from selfsample.params import JobParams
+from selfsample.pipeline import consolidate
+
+from tests.engine.conftest import cube_distance, cube_surface, near_edge_share
+
+NOISE = 0.02
+
+
+@pytest.fixture(scope="module")
+def noisy_cube() -> np.ndarray:
+    return cube_surface(4000, noise=NOISE, seed=7)
+
+
+def run(points: np.ndarray, mode: str, iterations: int):
+    events = []
+    params = JobParams(mode=mode, max_iterations=iterations, min_iterations=iterations,
+                       points=len(points), seed=0, time_budget=3600)
+    return consolidate(PointCloud(points, None), params, on_event=events.append), events
+
+
+def test_denoise_brings_points_closer_to_the_true_surface(noisy_cube):
+    result, events = run(noisy_cube, "denoise", 300)
+    d_in, d_out = cube_distance(noisy_cube), cube_distance(result.points)
+    assert d_out.mean() < 0.9 * d_in.mean()
+    assert np.percentile(d_out, 95) < np.percentile(d_in, 95)
+    assert result.stop_reason is StopReason.max_iterations
+    stages = [e.stage for e in events]
+    assert stages[0] is Stage.preparing and stages[-1] is Stage.done
+    assert Stage.training in stages and Stage.synthesising in stages
+
+
+def test_sharp_mode_puts_more_points_on_edges_and_stays_on_the_surface(noisy_cube):
+    result, _ = run(noisy_cube, "sharp", 300)
+    assert result.balanced
+    d_in, d_out = cube_distance(noisy_cube), cube_distance(result.points)
+    assert d_out.mean() < d_in.mean()
+    tol = 0.1
+    assert near_edge_share(result.points, tol) > 1.3 * near_edge_share(noisy_cube, tol)
+
+
+def test_output_is_in_the_input_coordinates_and_units():
+    """A scan 1000x larger and far from the origin comes back at its own scale."""
+    pts = cube_surface(1500, noise=0.0, seed=3) * 1000.0 + np.array([5e4, -2e4, 300.0])
+    params = JobParams(mode="denoise", max_iterations=5, min_iterations=0, points=1000)
+    out = consolidate(PointCloud(pts, None), params).points
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    assert out.shape == (1000, 3)
+    assert (out >= lo - 50).all() and (out <= hi + 50).all()
+
+
+def test_include_input_appends_the_input_and_keeps_the_exact_count():
+    pts = cube_surface(1000, seed=5)
+    params = JobParams(mode="denoise", max_iterations=5, min_iterations=0, points=1800, include_input=True)
+    out = consolidate(PointCloud(pts, None), params).points
+    assert out.shape == (1800, 3)
+    # 1000 input points + 800 synthesised ones: every input point is present.
+    d = np.linalg.norm(pts[:, None, :] - out[None, :, :], axis=2).min(axis=1)
+    assert (d < 1e-9).all()
+
+
+def test_few_positives_fall_back_to_uniform_subsets():
+    """A flat plane has (almost) no sharp points: the sampler cannot balance."""
+    rng = np.random.default_rng(0)
+    plane = np.c_[rng.uniform(-1, 1, (1500, 2)), np.zeros(1500)]
+    params = JobParams(mode="sharp", max_iterations=5, min_iterations=0, points=500)
+    result = consolidate(PointCloud(plane, None), params)
+    assert result.points.shape == (500, 3)

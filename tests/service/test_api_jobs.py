@@ -1,0 +1,160 @@
+"""Jobs end to end: real HTTP to the app, a real redis-server, a real ``rq worker``."""
+
+from __future__ import annotations
+
+import io
+import json
+
+import numpy as np
+import plyfile
+import pytest
+
+from tests.conftest import TINY_JOB, cube_points, write_cube
+from tests.service.conftest import wait_for_state
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def worker(workers):
+    return workers.start()
+
+
+@pytest.fixture(scope="module")
+def finished_ply_job(api, worker, tmp_path_factory):
+    """One tiny PLY job run to the end; several tests read what it produced."""
+    scan = write_cube(tmp_path_factory.mktemp("scan") / "cube.ply")
+    with api.client() as c:
+        r = c.post("/v1/jobs", files={"file": ("cube.ply", scan.read_bytes())}, data=TINY_JOB)
+        assert r.status_code == 202, r.text
+        job = r.json()
+        return wait_for_state(c, job["id"], {"succeeded", "failed", "canceled"}), r
+
+
+def test_post_answers_202_with_location_and_queued_job(finished_ply_job):
+    _, response = finished_ply_job
+    body = response.json()
+    assert response.headers["location"] == f"/v1/jobs/{body['id']}"
+    assert body["state"] == "queued"
+    assert body["input"]["points"] == 2000 and body["input"]["format"] == "ply"
+    assert body["params"]["max_iterations"] == 12
+    assert response.headers["retry-after"] == "5"
+
+
+def test_ply_job_succeeds_and_downloads_a_ply_with_the_requested_point_count(api, finished_ply_job):
+    job, _ = finished_ply_job
+    assert job["state"] == "succeeded", job
+    assert job["result"]["points"] == 3000
+    assert job["result"]["stop_reason"] == "max_iterations"
+    assert job["progress"]["iteration"] == 12
+    with api.client() as c:
+        r = c.get(f"/v1/jobs/{job['id']}/result", params={"format": "ply"})
+    assert r.status_code == 200
+    assert "cube-consolidated.ply" in r.headers["content-disposition"]
+    vertex = plyfile.PlyData.read(io.BytesIO(r.content))["vertex"]
+    assert len(vertex) == 3000
+    assert {"x", "y", "z", "nx", "ny", "nz"} <= set(vertex.data.dtype.names)
+    pts = np.stack([vertex["x"], vertex["y"], vertex["z"]], axis=1)
+    assert np.all(np.isfinite(pts)) and np.abs(pts).max() < 3  # in the input's frame (a 2-unit cube)
+
+
+def test_same_job_downloads_as_xyz_text(api, finished_ply_job):
+    job, _ = finished_ply_job
+    with api.client() as c:
+        r = c.get(f"/v1/jobs/{job['id']}/result", params={"format": "xyz"})
+    assert r.status_code == 200
+    table = np.loadtxt(io.StringIO(r.text))
+    assert table.shape == (3000, 6)
+
+
+def test_labelled_input_and_training_curve_are_artefacts(api, finished_ply_job):
+    job, _ = finished_ply_job
+    with api.client() as c:
+        labels = c.get(f"/v1/jobs/{job['id']}/artifacts/labels")
+        curve = c.get(f"/v1/jobs/{job['id']}/artifacts/curve")
+        preview = c.get(f"/v1/jobs/{job['id']}/artifacts/preview_result")
+    vertex = plyfile.PlyData.read(io.BytesIO(labels.content))["vertex"]
+    assert len(vertex) == 2000 and set(np.unique(vertex["label"])) <= {0, 1}
+    assert int(vertex["label"].sum()) == job["result"]["positives"] > 0
+    history = curve.json()["history"]
+    assert [h["iteration"] for h in history] == sorted(h["iteration"] for h in history)
+    assert all("loss" in h and "novelty" in h for h in history)
+    assert len(plyfile.PlyData.read(io.BytesIO(preview.content))["vertex"]) == 3000
+
+
+def test_job_list_is_newest_first_and_filters_by_state(api, finished_ply_job, tmp_path):
+    job, _ = finished_ply_job
+    scan = write_cube(tmp_path / "second.ply")
+    with api.client() as c:
+        newer = c.post("/v1/jobs", files={"file": ("second.ply", scan.read_bytes())},
+                       data={**TINY_JOB, "label": "second"}).json()
+        listing = c.get("/v1/jobs", params={"limit": 1}).json()
+        assert listing["items"][0]["id"] == newer["id"]
+        assert listing["total"] >= 2 and listing["next_offset"] == 1
+        page2 = c.get("/v1/jobs", params={"limit": 1, "offset": 1}).json()
+        assert page2["items"][0]["id"] != newer["id"]
+        done = c.get("/v1/jobs", params={"state": "succeeded"}).json()
+        assert job["id"] in [j["id"] for j in done["items"]]
+        assert all(j["state"] == "succeeded" for j in done["items"])
+        wait_for_state(c, newer["id"], {"succeeded"})
+
+
+def test_xyz_upload_streams_events_in_order_until_end(api, worker, tmp_path):
+    scan = tmp_path / "cube.xyz"
+    np.savetxt(scan, cube_points(2000, seed=1))
+    with api.client() as c:
+        job = c.post("/v1/jobs", files={"file": ("cube.xyz", scan.read_bytes())}, data=TINY_JOB).json()
+        with c.stream("GET", f"/v1/jobs/{job['id']}/events", timeout=120) as r:
+            assert r.headers["content-type"].startswith("text/event-stream")
+            events = list(_sse(r.iter_lines()))
+        result = c.get(f"/v1/jobs/{job['id']}/result", params={"format": "xyz"})
+        # a client that lost the connection resumes after the last event it saw
+        resume_from = events[2]["id"]
+        with c.stream("GET", f"/v1/jobs/{job['id']}/events", headers={"Last-Event-ID": resume_from}) as r:
+            resumed = list(_sse(r.iter_lines()))
+    names = [e["event"] for e in events]
+    assert names[-1] == "end" and names.count("end") == 1
+    ids = [_event_id(e) for e in events]
+    assert ids == sorted(ids) and len(set(ids)) == len(ids)
+    states = [json.loads(e["data"])["state"] for e in events if e["event"] in ("state", "end")]
+    assert states == ["queued", "preparing", "training", "synthesising", "succeeded"]
+    iterations = [json.loads(e["data"])["progress"]["iteration"] for e in events if e["event"] == "progress"]
+    training = [json.loads(e["data"])["progress"]["iteration"] for e in events
+                if e["event"] == "progress" and json.loads(e["data"])["state"] == "training"]
+    assert iterations == sorted(iterations) and training
+    synthesis = next(json.loads(e["data"]) for e in events
+                     if e["event"] == "state" and json.loads(e["data"])["state"] == "synthesising")
+    assert synthesis["progress"]["iteration"] == 12  # training ran to its budget before synthesis
+    assert [e["id"] for e in resumed] == [e["id"] for e in events[3:]]
+    assert np.loadtxt(io.StringIO(result.text)).shape == (3000, 6)
+
+
+def _event_id(event: dict) -> tuple[int, int]:
+    ms, seq = event["id"].split("-")
+    return int(ms), int(seq)
+
+
+def test_result_is_409_while_the_job_is_not_finished(api, worker, tmp_path):
+    scan = write_cube(tmp_path / "cube.ply")
+    with api.client() as c:
+        job = c.post("/v1/jobs", files={"file": ("cube.ply", scan.read_bytes())}, data=TINY_JOB).json()
+        r = c.get(f"/v1/jobs/{job['id']}/result")
+        assert r.status_code == 409 and "succeeded" in r.json()["detail"]
+        running = c.get(f"/v1/jobs/{job['id']}")
+        assert running.headers.get("retry-after") in {"2", "5"}
+        wait_for_state(c, job["id"], {"succeeded"})
+
+
+def _sse(lines):
+    """Minimal SSE parser: yields dicts with event, id, data."""
+    event: dict[str, str] = {}
+    for line in lines:
+        if line == "":
+            if "data" in event:
+                yield event
+            event = {}
+        elif line.startswith(":"):
+            continue
+        else:
+            name, _, value = line.partition(":")
+            event[name] = value[1:] if value.startswith(" ") else value

@@ -1,0 +1,88 @@
+"""The station client against a real API behind a real, deliberately unreliable proxy."""
+
+from __future__ import annotations
+
+import threading
+
+import httpx
+import pytest
+import uvicorn
+from starlette.requests import Request
+from starlette.responses import Response
+
+from service.client import ApiError, SelfsampleClient
+from tests.conftest import TINY_JOB, free_port, wait_until, write_cube
+
+
+class LossyProxy:
+    """Forwards to the API, but first answers 503 once, then loses one answer (502) after
+    forwarding: the station's POST reached the server, the station never heard back."""
+
+    def __init__(self, upstream: str) -> None:
+        self.upstream = upstream
+        self.refuse = 1
+        self.lose = 1
+        self.posts: list[str | None] = []
+
+    async def __call__(self, scope, receive, send) -> None:
+        request = Request(scope, receive)
+        body = await request.body()
+        is_post = request.method == "POST" and request.url.path == "/v1/jobs"
+        if is_post:
+            self.posts.append(request.headers.get("idempotency-key"))
+            if self.refuse:
+                self.refuse -= 1
+                await Response("busy", status_code=503)(scope, receive, send)
+                return
+        headers = {k: v for k, v in request.headers.items() if k.lower() not in ("host", "content-length")}
+        async with httpx.AsyncClient(base_url=self.upstream, timeout=30) as client:
+            upstream = await client.request(request.method, request.url.path, params=request.query_params,
+                                            content=body, headers=headers)
+        if is_post and self.lose:
+            self.lose -= 1
+            await Response("upstream answer lost", status_code=502)(scope, receive, send)
+            return
+        await Response(upstream.content, upstream.status_code,
+                       headers={"content-type": upstream.headers.get("content-type", "")})(scope, receive, send)
+
+
+@pytest.fixture
+def proxy(api):
+    lossy = LossyProxy(api.url)
+    port = free_port()
+    server = uvicorn.Server(uvicorn.Config(lossy, host="127.0.0.1", port=port, log_level="warning"))
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    wait_until(lambda: server.started, 20, what="the proxy to start")
+    yield lossy, f"http://127.0.0.1:{port}"
+    server.should_exit = True
+    thread.join(10)
+
+
+def test_retried_upload_after_lost_answers_creates_exactly_one_job(api, proxy, tmp_path):
+    lossy, url = proxy
+    scan = write_cube(tmp_path / "cube.ply")
+    with api.client() as direct:
+        before = direct.get("/v1/jobs").json()["total"]
+    with SelfsampleClient(url, "test-key", backoff=0.05) as client:
+        job = client.submit(scan, TINY_JOB)
+    assert len(lossy.posts) == 3 and len(set(lossy.posts)) == 1  # three tries, one key
+    with api.client() as direct:
+        listing = direct.get("/v1/jobs").json()
+        assert listing["total"] == before + 1
+        assert listing["items"][0]["id"] == job["id"]
+
+
+def test_client_raises_the_servers_reason_on_a_rejected_upload(api, tmp_path):
+    bad = tmp_path / "bad.ply"
+    bad.write_bytes(b"ply\nformat ascii 1.0\nend_header\n")
+    with SelfsampleClient(api.url, "test-key") as client, pytest.raises(ApiError) as err:
+        client.submit(bad, {"mode": "sharp"})
+    assert err.value.status == 422 and "bad.ply" in err.value.reason
+
+
+def test_client_does_not_retry_a_4xx(api, tmp_path):
+    scan = write_cube(tmp_path / "cube.ply")
+    with SelfsampleClient(api.url, "wrong-key", backoff=5) as client, pytest.raises(ApiError) as err:
+        client.submit(scan, TINY_JOB)  # a retry would sleep 5 s; the test would notice
+    assert err.value.status == 401

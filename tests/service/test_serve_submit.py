@@ -1,0 +1,152 @@
+"""``selfsample serve`` runs the whole service; ``selfsample submit`` drives it like a station."""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import httpx
+import numpy as np
+import plyfile
+import pytest
+
+from tests.conftest import REPO, fast_settings, free_port, subprocess_env, wait_until, write_cube
+
+pytestmark = pytest.mark.slow
+
+JOB_OPTIONS = ["--max-iterations", "12", "--min-iterations", "0", "--eval-interval", "4",
+               "--subset-size", "128", "--batch-size", "1", "--points", "3000", "--device", "cpu"]
+
+
+def selfsample(*args: str) -> list[str]:
+    """The ``selfsample`` console command; ``python -m service.*`` until the CLI wires them in."""
+    script = Path(sys.executable).parent / "selfsample"
+    if script.exists() and importlib.util.find_spec("selfsample.cli") is not None:
+        return [str(script), *args]
+    module = "service.serve" if args[0] == "serve" else "service.client"
+    return [sys.executable, "-m", module, *args]
+
+
+@pytest.fixture(scope="module")
+def served(tmp_path_factory):
+    """``selfsample serve`` with its embedded Redis (no SELFSAMPLE_REDIS_URL), one worker."""
+    tmp = tmp_path_factory.mktemp("serve")
+    settings = fast_settings(tmp, redis_url=None, api_keys="station-key")
+    env = subprocess_env(settings)
+    port = free_port()
+    log = open(tmp / "serve.log", "wb")
+    proc = subprocess.Popen(selfsample("serve", "--port", str(port), "--workers", "1"),
+                            env=env, cwd=tmp, stdout=log, stderr=subprocess.STDOUT)
+    url = f"http://127.0.0.1:{port}"
+
+    def ready():
+        try:
+            return httpx.get(f"{url}/readyz", timeout=2).json()["workers"] >= 1
+        except Exception:
+            assert proc.poll() is None, (tmp / "serve.log").read_text()
+            return False
+
+    wait_until(ready, 90, interval=0.3, what="selfsample serve to be ready")
+    yield url, proc, env, tmp
+    if proc.poll() is None:
+        proc.kill()
+        proc.wait(10)
+
+
+def _submit(served, *args: str, timeout: float = 180) -> subprocess.CompletedProcess:
+    url, _, env, tmp = served
+    return subprocess.run(selfsample("submit", *args, "--server", url), env=env, cwd=tmp,
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def test_submit_wait_writes_the_result_file(served, tmp_path):
+    scan = write_cube(tmp_path / "cube.ply")
+    out = tmp_path / "out" / "cube-dense.ply"
+    done = _submit(served, str(scan), "--api-key", "station-key", *JOB_OPTIONS, "--wait", "-o", str(out))
+    assert done.returncode == 0, done.stderr
+    assert len(plyfile.PlyData.read(str(out))["vertex"]) == 3000
+    assert "succeeded" in done.stderr
+    job_id = done.stdout.strip().splitlines()[0]
+    assert len(job_id) == 32
+
+
+def test_submit_writes_xyz_when_the_output_says_so(served, tmp_path):
+    scan = write_cube(tmp_path / "cube.ply")
+    out = tmp_path / "cube.xyz"
+    done = _submit(served, str(scan), "--api-key", "station-key", *JOB_OPTIONS, "-q", "-o", str(out))
+    assert done.returncode == 0, done.stderr
+    assert np.loadtxt(out).shape == (3000, 6)
+
+
+def test_submit_exits_non_zero_with_the_servers_reason(served, tmp_path):
+    bad = tmp_path / "bad.xyz"
+    bad.write_text("1 2 3\nnot numbers here\n" * 100)
+    rejected = _submit(served, str(bad), "--api-key", "station-key", "--wait")
+    assert rejected.returncode == 2
+    assert "HTTP 422" in rejected.stderr and "bad.xyz" in rejected.stderr
+    bad_param = _submit(served, str(write_cube(tmp_path / "c.ply")), "--api-key", "station-key",
+                        "--mode", "blurry")
+    assert bad_param.returncode == 2 and "mode" in bad_param.stderr
+    no_key = _submit(served, str(write_cube(tmp_path / "d.ply")))
+    assert no_key.returncode == 2 and "API key" in no_key.stderr
+
+
+def test_submit_retries_until_an_unreachable_server_gives_up(tmp_path):
+    scan = write_cube(tmp_path / "cube.ply")
+    env = {k: v for k, v in os.environ.items() if not k.startswith("SELFSAMPLE_")}
+    env["PYTHONPATH"] = str(REPO)
+    started = time.monotonic()
+    done = subprocess.run(selfsample("submit", str(scan), "--server", f"http://127.0.0.1:{free_port()}",
+                                     "--retries", "2"), env=env, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 3
+    assert "did not answer after 3 tries" in done.stderr
+    assert time.monotonic() - started >= 0.5  # it backed off between tries
+
+
+def test_serve_restarts_a_worker_that_dies(served):
+    url, proc, _, _ = served
+    workers = [p for p in _children(proc.pid) if b"rq.cli" in Path(f"/proc/{p}/cmdline").read_bytes()]
+    assert len(workers) == 1
+    os.kill(workers[0], signal.SIGKILL)
+
+    def replaced():
+        now = [p for p in _children(proc.pid) if b"rq.cli" in Path(f"/proc/{p}/cmdline").read_bytes()]
+        return now and now[0] != workers[0] and httpx.get(f"{url}/readyz").json()["workers"] >= 1
+
+    wait_until(replaced, 60, interval=0.3, what="serve to restart the worker")
+
+
+def test_serve_shuts_everything_down_on_sigterm(served):
+    url, proc, _, _ = served
+    children = _children(proc.pid)
+    assert children  # redis and the worker
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(40) == 0
+    for pid in children:
+        wait_until(lambda: not Path(f"/proc/{pid}").exists() or _zombie(pid), 10, what=f"child {pid} to exit")
+    with pytest.raises(httpx.TransportError):
+        httpx.get(f"{url}/healthz", timeout=2)
+
+
+def _children(pid: int) -> list[int]:
+    found = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid and fields[0] != "Z":
+            found.append(int(stat.parent.name))
+    return found
+
+
+def _zombie(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] == "Z"
+    except OSError:
+        return True

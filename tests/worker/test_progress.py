@@ -1,0 +1,101 @@
+"""JobReporter: the engine's callbacks reach Redis and storage throttled, never per iteration.
+
+A real redis-server and a real LocalStorage; time is a clock the test advances,
+so the throttling is checked exactly rather than with sleeps.
+"""
+
+from __future__ import annotations
+
+import uuid
+
+import pytest
+
+from selfsample.events import ProgressEvent, Stage, StopReason
+from worker.records import JobRecords, JobState
+from worker.progress import JobReporter
+from worker.storage import LocalStorage
+
+from tests.conftest import fast_settings
+
+
+class Clock:
+    def __init__(self) -> None:
+        self.now = 1000.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+@pytest.fixture
+def setup(redis_server, tmp_path):
+    settings = fast_settings(tmp_path, redis_server.url, progress_interval=1.0,
+                             cancel_poll_seconds=0.5, checkpoint_sync_seconds=10.0)
+    records = JobRecords(redis_server.client(), prefix=f"t{uuid.uuid4().hex[:8]}")
+    job_id = uuid.uuid4().hex
+    records.create(job_id, params={}, input={})
+    records.transition(job_id, JobState.preparing, allowed_from={JobState.queued})
+    storage = LocalStorage(tmp_path / "storage")
+    clock = Clock()
+    ckpt = tmp_path / "work" / "checkpoint.pt"
+    ckpt.parent.mkdir(parents=True)
+    reporter = JobReporter(records, job_id, storage, settings, checkpoint_path=ckpt,
+                           checkpoint_key=f"jobs/{job_id}/checkpoint.pt", clock=clock)
+    return reporter, records, job_id, storage, clock, ckpt
+
+
+def _train(i: int) -> ProgressEvent:
+    return ProgressEvent(stage=Stage.training, iteration=i, max_iterations=100, loss=0.5)
+
+
+def test_progress_writes_are_throttled_but_stage_changes_go_through(setup):
+    reporter, records, job_id, _, clock, _ = setup
+    reporter(_train(1))  # stage change: written at once
+    assert records.get(job_id).state == JobState.training
+    seq = records.seq(job_id)
+    for i in range(2, 50):  # 48 events within the same second: no writes
+        clock.now += 0.01
+        reporter(_train(i))
+    assert records.seq(job_id) == seq
+    clock.now += 1.0
+    reporter(_train(50))
+    record = records.get(job_id)
+    assert record.seq == seq + 1 and record.progress["iteration"] == 50
+    assert record.progress["fraction"] == 0.5
+
+
+def test_cancel_flag_is_read_at_most_every_poll_interval(setup):
+    reporter, records, job_id, _, clock, _ = setup
+    assert reporter.should_stop() is False
+    records.request_cancel(job_id)
+    assert reporter.should_stop() is False  # cached until the poll interval passes
+    clock.now += 0.6
+    assert reporter.should_stop() is True
+
+
+def test_deleted_job_stops_the_training(setup):
+    reporter, records, job_id, _, clock, _ = setup
+    records.delete(job_id)
+    clock.now += 5
+    reporter(_train(3))
+    assert reporter.should_stop() is True
+    assert records.get(job_id) is None
+
+
+def test_new_checkpoints_are_uploaded_when_they_change_and_before_synthesis(setup):
+    reporter, _, job_id, storage, clock, ckpt = setup
+    key = f"jobs/{job_id}/checkpoint.pt"
+    reporter(_train(1))
+    assert not storage.exists(key)  # nothing written by the engine yet
+    ckpt.write_bytes(b"iteration 5")
+    clock.now += 0.1
+    reporter(_train(5))
+    assert storage.path(key).read_bytes() == b"iteration 5"
+    ckpt.write_bytes(b"iteration 10")
+    import os
+
+    os.utime(ckpt, ns=(1, 2))  # a different mtime, like a rewrite
+    clock.now += 1
+    reporter(_train(10))
+    assert storage.path(key).read_bytes() == b"iteration 5"  # within checkpoint_sync_seconds
+    reporter(ProgressEvent(stage=Stage.synthesising, iteration=10, stop_reason=StopReason.converged))
+    assert storage.path(key).read_bytes() == b"iteration 10"  # forced before synthesis

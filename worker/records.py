@@ -1,0 +1,310 @@
+"""Job records in Redis: the service's memory of every job, apart from RQ's.
+
+RQ forgets a job once its result TTL passes; a station's job list and an
+operator's history must not. So each job has its own hash, written by the
+API (creation, cancel requests) and by the worker (state, progress, result),
+that never expires, plus sorted sets that index jobs by creation time, one
+for all jobs and one per state, so the list is newest-first and filterable
+without scanning.
+
+Every hash field holds JSON. State changes go through :meth:`JobRecords.transition`,
+a WATCH/MULTI transaction that only moves a job along allowed edges, so a
+late progress write from a worker can never revive a canceled job, and no
+write ever recreates a deleted one (``seq`` counts writes, for SSE).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from enum import Enum
+from typing import Any, Iterable
+
+from pydantic import BaseModel, Field
+from redis import Redis
+from redis.exceptions import WatchError
+
+
+class JobState(str, Enum):
+    queued = "queued"
+    preparing = "preparing"
+    training = "training"
+    synthesising = "synthesising"
+    succeeded = "succeeded"
+    failed = "failed"
+    canceled = "canceled"
+
+    @property
+    def terminal(self) -> bool:
+        return self in TERMINAL_STATES
+
+    @property
+    def running(self) -> bool:
+        return self in RUNNING_STATES
+
+
+TERMINAL_STATES = frozenset({JobState.succeeded, JobState.failed, JobState.canceled})
+RUNNING_STATES = frozenset({JobState.preparing, JobState.training, JobState.synthesising})
+ACTIVE_STATES = frozenset(JobState) - TERMINAL_STATES
+
+MAX_LOG_ENTRIES = 50
+
+
+class JobRecord(BaseModel):
+    """What the service remembers of one job."""
+
+    id: str
+    state: JobState
+    created_at: float
+    updated_at: float
+    started_at: float | None = None
+    finished_at: float | None = None
+    label: str | None = None
+    params: dict[str, Any] = Field(default_factory=dict)
+    input: dict[str, Any] = Field(default_factory=dict)
+    progress: dict[str, Any] | None = None
+    result: dict[str, Any] | None = None
+    error: str | None = None
+    cancel_requested: bool = False
+    attempts: int = 0
+    worker: str | None = None
+    resumed_from: int | None = None
+    fingerprint: str | None = None
+    log: list[dict[str, Any]] = Field(default_factory=list)
+    seq: int = 0
+
+
+EVENTS_MAXLEN = 1000
+"""Entries kept in a job's event stream (a reconnecting client resumes within these)."""
+
+FINISHED_EVENTS_TTL = 24 * 3600
+"""Seconds a finished job's event stream is kept (the record itself stays)."""
+
+# HSET only while the hash exists, count the write, and append it to the job's
+# event stream with the state it happened in: a worker's progress write after
+# DELETE must not leave a half record behind. ARGV: maxlen, fields JSON, k, v...
+_UPDATE_EXISTING = """
+if redis.call('EXISTS', KEYS[1]) == 0 then return 0 end
+redis.call('HSET', KEYS[1], unpack(ARGV, 3))
+local seq = redis.call('HINCRBY', KEYS[1], 'seq', 1)
+local state = redis.call('HGET', KEYS[1], 'state')
+redis.call('XADD', KEYS[2], 'MAXLEN', '~', ARGV[1], '*', 'kind', 'update',
+           'data', '{"state":' .. state .. ',"update":' .. ARGV[2] .. '}')
+return seq
+"""
+
+
+def _encode(fields: dict[str, Any]) -> dict[str, str]:
+    return {k: json.dumps(v) for k, v in fields.items()}
+
+
+class JobRecords:
+    """Reads and writes job records under one key prefix."""
+
+    def __init__(self, conn: Redis, prefix: str = "selfsample") -> None:
+        self.conn = conn
+        self.prefix = prefix
+        self._update_existing = conn.register_script(_UPDATE_EXISTING)
+
+    # -- keys ---------------------------------------------------------------
+
+    def key(self, job_id: str) -> str:
+        return f"{self.prefix}:job:{job_id}"
+
+    @property
+    def index_key(self) -> str:
+        return f"{self.prefix}:jobs"
+
+    def state_key(self, state: JobState) -> str:
+        return f"{self.prefix}:jobs:state:{state.value}"
+
+    def events_key(self, job_id: str) -> str:
+        """A Redis stream of the job's changes, in order: what the SSE endpoint follows."""
+        return f"{self.prefix}:job:{job_id}:events"
+
+    # -- create / read ------------------------------------------------------
+
+    def create(
+        self,
+        job_id: str,
+        *,
+        params: dict[str, Any],
+        input: dict[str, Any],
+        label: str | None = None,
+        fingerprint: str | None = None,
+    ) -> JobRecord:
+        now = time.time()
+        record = JobRecord(
+            id=job_id,
+            state=JobState.queued,
+            created_at=now,
+            updated_at=now,
+            label=label,
+            params=params,
+            input=input,
+            fingerprint=fingerprint,
+            log=[{"at": now, "state": "queued", "message": "submitted"}],
+        )
+        with self.conn.pipeline() as pipe:
+            pipe.hset(self.key(job_id), mapping=_encode(record.model_dump(mode="json")))
+            pipe.zadd(self.index_key, {job_id: now})
+            pipe.zadd(self.state_key(JobState.queued), {job_id: now})
+            self._add_event(pipe, job_id, "state", {"state": "queued", "message": "submitted"})
+            pipe.execute()
+        return record
+
+    def get(self, job_id: str) -> JobRecord | None:
+        raw = self.conn.hgetall(self.key(job_id))
+        if not raw:
+            return None
+        return _decode(raw)
+
+    def exists(self, job_id: str) -> bool:
+        return bool(self.conn.exists(self.key(job_id)))
+
+    def seq(self, job_id: str) -> int | None:
+        raw = self.conn.hget(self.key(job_id), "seq")
+        return None if raw is None else int(raw)
+
+    def list(
+        self, states: Iterable[JobState] | None = None, offset: int = 0, limit: int = 50
+    ) -> tuple[list[JobRecord], int]:
+        """Newest first; returns one page and the total number that match."""
+        wanted = sorted(set(states or ()), key=lambda s: s.value)
+        if not wanted:
+            index = self.index_key
+        elif len(wanted) == 1:
+            index = self.state_key(wanted[0])
+        else:
+            index = f"{self.prefix}:tmp:union:{'+'.join(s.value for s in wanted)}"
+            with self.conn.pipeline() as pipe:
+                pipe.zunionstore(index, [self.state_key(s) for s in wanted], aggregate="MAX")
+                pipe.expire(index, 5)
+                pipe.execute()
+        total = int(self.conn.zcard(index))
+        ids = self.conn.zrevrange(index, offset, offset + limit - 1) if limit > 0 else []
+        records = [r for r in (self.get(_text(i)) for i in ids) if r is not None]
+        return records, total
+
+    def count_by_state(self) -> dict[str, int]:
+        with self.conn.pipeline() as pipe:
+            for state in JobState:
+                pipe.zcard(self.state_key(state))
+            counts = pipe.execute()
+        return {state.value: int(n) for state, n in zip(JobState, counts)}
+
+    # -- writes -------------------------------------------------------------
+
+    def update(self, job_id: str, **fields: Any) -> bool:
+        """Set fields of an existing record (never creates one); False if it is gone."""
+        event = json.dumps(fields)
+        fields["updated_at"] = time.time()
+        args: list[str | int] = [EVENTS_MAXLEN, event]
+        for k, v in _encode(fields).items():
+            args += [k, v]
+        keys = [self.key(job_id), self.events_key(job_id)]
+        return bool(self._update_existing(keys=keys, args=args))
+
+    def transition(
+        self,
+        job_id: str,
+        to: JobState,
+        *,
+        allowed_from: Iterable[JobState],
+        message: str | None = None,
+        **fields: Any,
+    ) -> JobRecord | None:
+        """Move a job to ``to`` if its current state is in ``allowed_from``.
+
+        Returns the updated record, or None when the job is gone or in a
+        state that may not move to ``to`` (for example already canceled).
+        """
+        allowed = set(allowed_from)
+        key = self.key(job_id)
+        while True:
+            with self.conn.pipeline() as pipe:
+                try:
+                    pipe.watch(key)
+                    raw = pipe.hgetall(key)
+                    if not raw:
+                        return None
+                    record = _decode(raw)
+                    if record.state not in allowed:
+                        return None
+                    now = time.time()
+                    log = (record.log + [{"at": now, "state": to.value, "message": message}])[
+                        -MAX_LOG_ENTRIES:
+                    ]
+                    updates = {"state": to.value, "updated_at": now, "log": log, **fields}
+                    if to.terminal and "finished_at" not in fields:
+                        updates["finished_at"] = now
+                    pipe.multi()
+                    pipe.hset(key, mapping=_encode(updates))
+                    pipe.hincrby(key, "seq", 1)
+                    if record.state != to:
+                        pipe.zrem(self.state_key(record.state), job_id)
+                        pipe.zadd(self.state_key(to), {job_id: record.created_at})
+                    event = {
+                        "state": to.value,
+                        "message": message,
+                        "progress": fields.get("progress", record.progress),
+                        "attempts": fields.get("attempts", record.attempts),
+                    }
+                    self._add_event(pipe, job_id, "state", event)
+                    if to.terminal:
+                        pipe.expire(self.events_key(job_id), FINISHED_EVENTS_TTL)
+                    pipe.execute()
+                except WatchError:
+                    continue
+            return record.model_copy(update={**updates, "state": to, "seq": record.seq + 1})
+
+    def request_cancel(self, job_id: str) -> bool:
+        return self.update(job_id, cancel_requested=True)
+
+    def cancel_requested(self, job_id: str) -> bool:
+        raw = self.conn.hget(self.key(job_id), "cancel_requested")
+        return raw is not None and json.loads(raw) is True
+
+    def _add_event(self, pipe, job_id: str, kind: str, data: dict[str, Any]) -> None:
+        pipe.xadd(
+            self.events_key(job_id),
+            {"kind": kind, "data": json.dumps(data)},
+            maxlen=EVENTS_MAXLEN,
+            approximate=True,
+        )
+
+    def delete(self, job_id: str) -> None:
+        with self.conn.pipeline() as pipe:
+            pipe.delete(self.key(job_id), self.events_key(job_id))
+            pipe.zrem(self.index_key, job_id)
+            for state in JobState:
+                pipe.zrem(self.state_key(state), job_id)
+            pipe.execute()
+
+    # -- idempotency --------------------------------------------------------
+
+    def _idem_key(self, owner: str, key: str) -> str:
+        digest = hashlib.sha256(f"{owner}\0{key}".encode()).hexdigest()
+        return f"{self.prefix}:idem:{digest}"
+
+    def claim_idempotency_key(self, owner: str, key: str, job_id: str, ttl: int) -> str | None:
+        """Bind ``key`` to ``job_id``; returns the job already bound to it, if any."""
+        name = self._idem_key(owner, key)
+        if self.conn.set(name, job_id, nx=True, ex=ttl):
+            return None
+        existing = self.conn.get(name)
+        return _text(existing) if existing is not None else None
+
+    def release_idempotency_key(self, owner: str, key: str, job_id: str) -> None:
+        name = self._idem_key(owner, key)
+        if _text(self.conn.get(name) or b"") == job_id:
+            self.conn.delete(name)
+
+
+def _text(value: bytes | str) -> str:
+    return value.decode() if isinstance(value, bytes) else value
+
+
+def _decode(raw: dict) -> JobRecord:
+    return JobRecord(**{_text(k): json.loads(v) for k, v in raw.items()})

@@ -1,0 +1,85 @@
+"""The RQ worker class for training jobs: spawned horses, bounded loss detection.
+
+Run it with the standard command (settings from ``SELFSAMPLE_*``)::
+
+    rq worker -c worker.rqconfig -w worker.rqworker.Worker
+
+Why a subclass rather than RQ's defaults:
+
+* **Spawned, not forked, horses.** RQ forks a work horse per job. A parent
+  that has imported torch and run a threaded op deadlocks the forked child in
+  OpenMP, and CUDA cannot be initialised again after a fork. ``SpawnWorker``
+  starts each horse as a fresh interpreter, so each job imports torch
+  (a second or two) and owns a clean CUDA context.
+* **A dead worker is noticed in about a minute, not ten.** RQ marks a running
+  job abandoned when its execution heartbeat, refreshed by the worker parent
+  every ``job_monitoring_interval``, is older than that interval plus a
+  hard-coded 60 s, and only looks every ``maintenance_interval`` (600 s by
+  default), which an idle worker checks only between blocking dequeues of
+  ``worker_ttl - 15`` s (405 s). Here all three come from the settings, and
+  the 60 s margin is ``abandoned_grace``, so the bound is
+  ``job_monitoring_interval + abandoned_grace + maintenance_interval``.
+  The abandoned job is retried (it was enqueued with ``Retry``) and the next
+  worker resumes it from its checkpoint.
+
+Values given on the ``rq worker`` command line that differ from RQ's defaults
+win over the settings.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from rq import defaults
+from rq.job import Job
+from rq.worker import SpawnWorker
+
+from worker.settings import get_settings
+
+
+def _pick(given: Any, rq_default: Any, ours: Any) -> Any:
+    return ours if given in (None, rq_default) else given
+
+
+class Worker(SpawnWorker):
+    """SpawnWorker whose liveness timings come from the service settings."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        settings = get_settings()
+        kwargs["job_monitoring_interval"] = _pick(
+            kwargs.get("job_monitoring_interval"),
+            defaults.DEFAULT_JOB_MONITORING_INTERVAL,
+            settings.job_monitoring_interval,
+        )
+        kwargs["maintenance_interval"] = _pick(
+            kwargs.get("maintenance_interval"),
+            defaults.DEFAULT_MAINTENANCE_TASK_INTERVAL,
+            settings.maintenance_interval,
+        )
+        # An idle worker sweeps for abandoned jobs only between dequeues, which
+        # block for worker_ttl - 15 s: tie that to the maintenance interval.
+        kwargs["worker_ttl"] = _pick(
+            kwargs.get("worker_ttl"),
+            defaults.DEFAULT_WORKER_TTL,
+            kwargs["maintenance_interval"] + 15,
+        )
+        kwargs.pop("default_worker_ttl", None)
+        super().__init__(*args, **kwargs)
+        self.abandoned_grace = settings.abandoned_grace
+
+    def get_heartbeat_ttl(self, job: Job, working_time: float = 0.0) -> int:
+        """How long a running job's heartbeat stays valid: interval + grace, not + 60 s."""
+        interval = self.job_monitoring_interval
+        if job.timeout and job.timeout > 0:
+            interval = min(job.timeout - working_time, interval)
+        return int(max(interval, 1)) + self.abandoned_grace
+
+    def handle_work_horse_killed(self, job: Job, retpid: int, ret_val: int, rusage: Any) -> None:
+        """The horse died under a live parent (OOM killer, a signal): say so in the record."""
+        super().handle_work_horse_killed(job, retpid, ret_val, rusage)
+        from worker.callbacks import record_worker_loss
+
+        try:
+            record_worker_loss(self.connection, job, "the process training this job was killed")
+        except Exception:
+            self.log.exception("could not record the loss of job %s", job.id)

@@ -1,0 +1,119 @@
+"""The one settings object of the service, read from ``SELFSAMPLE_*`` variables.
+
+The API process, every RQ worker (on any machine) and ``selfsample serve``
+read the same variables, so a deployment is described once, in the
+environment (or a ``.env`` file), and a worker started with the standard
+``rq worker`` command sees exactly what the API sees.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from pathlib import Path
+from typing import Annotated, Literal
+
+from pydantic import Field, field_validator
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
+
+
+class Settings(BaseSettings):
+    """Service configuration; every field is ``SELFSAMPLE_<NAME>`` in the environment."""
+
+    model_config = SettingsConfigDict(
+        env_prefix="SELFSAMPLE_", env_file=".env", extra="ignore", frozen=True
+    )
+
+    redis_url: str | None = Field(
+        None,
+        description="Redis holding the queue and the job records; unset: `serve` embeds one",
+    )
+    redis_prefix: str = Field("selfsample", description="prefix of this service's Redis keys")
+    storage_url: str = Field(
+        "./data/jobs", description="where job files live: a path, file:///path or s3://bucket/prefix"
+    )
+    work_dir: Path = Field(
+        Path("./data/work"), description="local scratch space of a worker (inputs, checkpoints)"
+    )
+    data_dir: Path = Field(
+        Path("./data"), description="where `serve` keeps the embedded Redis's files"
+    )
+    api_keys: Annotated[list[str], NoDecode] = Field(
+        default_factory=list, description="accepted X-API-Key values, comma separated"
+    )
+    allow_anonymous: bool = Field(
+        False, description="run the API without keys (single-machine use only)"
+    )
+    max_upload_bytes: int = Field(512 * 1024 * 1024, ge=1, description="largest accepted upload")
+    max_points: int = Field(10_000_000, ge=2, description="most points accepted in an input scan")
+    max_output_points: int = Field(20_000_000, ge=1, description="most points a job may ask for")
+    job_timeout: int = Field(
+        12 * 3600, ge=1, description="seconds a job may run before RQ kills it (not RQ's 180 s)"
+    )
+    queue_name: str = Field("selfsample", description="the RQ queue jobs go to")
+    device: Literal["auto", "cpu", "cuda"] = Field(
+        "auto", description="device a worker trains on when a job says `auto`"
+    )
+    checkpoint_interval: int = Field(
+        200, ge=1, description="iterations between engine checkpoints"
+    )
+    checkpoint_sync_seconds: float = Field(
+        20.0, ge=0, description="least seconds between two checkpoint uploads to storage"
+    )
+    progress_interval: float = Field(
+        0.25, ge=0, description="least seconds between two progress writes to Redis"
+    )
+    cancel_poll_seconds: float = Field(
+        0.5, ge=0, description="least seconds between two reads of a job's cancel flag"
+    )
+    job_monitoring_interval: int = Field(
+        10, ge=1, description="seconds between a worker's heartbeats while a job runs"
+    )
+    abandoned_grace: int = Field(
+        30, ge=1, description="seconds past a missed heartbeat before a job counts as abandoned"
+    )
+    maintenance_interval: int = Field(
+        30, ge=1, description="seconds between a worker's sweeps for abandoned jobs"
+    )
+    max_retries: int = Field(
+        3, ge=0, description="times a job whose worker died is re-queued"
+    )
+    idempotency_ttl: int = Field(
+        24 * 3600, ge=1, description="seconds an Idempotency-Key maps to its job"
+    )
+
+    @field_validator("api_keys", mode="before")
+    @classmethod
+    def _split_keys(cls, value: object) -> object:
+        if isinstance(value, str):
+            return [k.strip() for k in value.split(",") if k.strip()]
+        return value
+
+    @property
+    def auth_enabled(self) -> bool:
+        return bool(self.api_keys)
+
+    def to_env(self) -> dict[str, str]:
+        """These settings as ``SELFSAMPLE_*`` variables, for processes started from this one."""
+        env = {}
+        for name in type(self).model_fields:
+            value = getattr(self, name)
+            if value is None:
+                continue
+            if isinstance(value, bool):
+                text = "true" if value else "false"
+            elif isinstance(value, list):
+                text = ",".join(value)
+            else:
+                text = str(value)
+            env[f"SELFSAMPLE_{name.upper()}"] = text
+        return env
+
+    def abandoned_after(self) -> int:
+        """Upper bound, in seconds, between a worker's death and its job being re-queued."""
+        return self.job_monitoring_interval + self.abandoned_grace + self.maintenance_interval
+
+
+@lru_cache(maxsize=1)
+def get_settings() -> Settings:
+    """Settings from the environment, read once per process."""
+    return Settings()
