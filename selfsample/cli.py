@@ -22,28 +22,28 @@ from pydantic import ValidationError
 
 from selfsample.params import JobParams
 
-# JobParams fields the command line does not expose as flags.
-_HIDDEN = {"label"}
-
-
-def add_job_options(parser: argparse.ArgumentParser, exclude: set[str] = frozenset()) -> None:
-    """One ``--flag`` per JobParams field (``time_budget`` -> ``--time-budget``).
+def add_job_options(parser: argparse.ArgumentParser, exclude: frozenset[str] = frozenset()) -> list[str]:
+    """One ``--flag`` per JobParams field (``time_budget`` -> ``--time-budget``);
+    returns the field names added. ``selfsample submit`` uses it too.
 
     Every default is None so that only what the user typed reaches the model,
     which then applies its own defaults and validation.
     """
     group = parser.add_argument_group("job parameters (see JobParams)")
+    names = []
     for name, field in JobParams.model_fields.items():
-        if name in _HIDDEN or name in exclude:
+        if name in exclude:
             continue
+        names.append(name)
         flag = "--" + name.replace("_", "-")
         help_text = field.description or ""
         if field.annotation is bool:
             group.add_argument(flag, dest=name, action="store_true", default=None, help=help_text)
             continue
         default = field.default.value if hasattr(field.default, "value") else field.default
-        group.add_argument(flag, dest=name, default=None, metavar=name.upper(),
-                           help=f"{help_text} (default: {default if default is not None else 'auto'})")
+        shown = f" (default: {default})" if default is not None else ""
+        group.add_argument(flag, dest=name, default=None, metavar=name.upper(), help=help_text + shown)
+    return names
 
 
 def job_params_from_args(args: argparse.Namespace) -> JobParams:
@@ -175,7 +175,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("input", help="input scan (.ply, .xyz, .txt, .pts, .csv)")
     p.add_argument("-o", "--output", required=True, help="output file; .ply or .xyz picks the format")
     p.add_argument("--ascii", action="store_true", help="write ascii PLY instead of binary")
-    add_job_options(p)
+    add_job_options(p, exclude=frozenset({"label"}))
     p.set_defaults(func=cmd_consolidate)
 
     p = sub.add_parser("labels", help="write the input with the positive/negative labels the sampler balances")

@@ -18,6 +18,7 @@ never leaves a half-written scan (or a stray temporary file) behind.
 
 from __future__ import annotations
 
+import io
 import os
 import tempfile
 from dataclasses import dataclass
@@ -35,11 +36,13 @@ PLY_SUFFIXES = (".ply",)
 FORMATS = ("ply", "xyz")
 
 _XYZ_COMMENTS = ("#", "//")
+_XYZ_MAX_COLUMNS = 256  # x y z, normals, colours, intensity, time...: never hundreds
 _XYZ_FLOAT_FORMAT = "%.12g"  # enough digits for survey coordinates (1e5 m at 1e-6 m)
 _NORMAL_COLUMNS_TOLERANCE = 0.05  # |n| within 1 +- this counts as a unit vector
 _NORMAL_COLUMNS_SHARE = 0.9  # share of rows that must look like unit vectors
 _PLY_NORMAL_NAMES = (("nx", "ny", "nz"), ("normal_x", "normal_y", "normal_z"))
 _RESERVED_NAMES = {"x", "y", "z", "nx", "ny", "nz"}
+_PLY_HEADER_LIMIT = 64 * 1024  # real headers are a few hundred bytes
 
 
 class ScanError(ValueError):
@@ -136,15 +139,18 @@ def _check_finite(name: str, points: np.ndarray, where: Callable[[int], str]) ->
 
 
 def _read_ply(path: Path, max_points: int | None) -> PointCloud:
-    try:
-        data = plyfile.PlyData.read(str(path))
-    except plyfile.PlyParseError as exc:
-        raise ScanError(f"{path.name}: not a readable PLY file ({_ply_reason(exc)})") from None
-    except (ValueError, EOFError, OSError, UnicodeDecodeError, IndexError) as exc:
-        raise ScanError(f"{path.name}: not a readable PLY file ({exc})") from None
-    vertex = _vertex_element(path.name, data)
+    header, data_start = _ply_header(path)
+    vertex = _vertex_element(path.name, header)
     if max_points is not None and vertex.count > max_points:
         raise ScanError(f"{path.name}: {vertex.count} points is more than the maximum of {max_points}")
+    wanted = header.elements[: header.elements.index(vertex) + 1]
+    _check_declared_sizes(path, header, wanted, data_start)
+    try:
+        _read_ply_elements(path, header, wanted, data_start)
+    except plyfile.PlyParseError as exc:
+        raise ScanError(f"{path.name}: not a readable PLY file ({_ply_reason(exc)})") from None
+    except (ValueError, EOFError, UnicodeDecodeError, IndexError, TypeError, OverflowError, MemoryError) as exc:
+        raise ScanError(f"{path.name}: not a readable PLY file ({exc})") from None
     try:
         points = np.column_stack([np.asarray(vertex[c], dtype=np.float64) for c in "xyz"])
     except (ValueError, TypeError) as exc:  # a list-typed x, say
@@ -152,6 +158,81 @@ def _read_ply(path: Path, max_points: int | None) -> PointCloud:
     points = points.reshape(-1, 3)
     _check_finite(path.name, points, lambda i: f"vertex {i}")
     return PointCloud(points=points, normals=_ply_normals(vertex))
+
+
+def _ply_header(path: Path) -> tuple[plyfile.PlyData, int]:
+    """The parsed header (elements with counts, no data) and the offset its data starts at.
+
+    The header must end within ``_PLY_HEADER_LIMIT`` bytes: plyfile reads it a
+    character at a time, so a "header" that is a 500 MB line would hold the
+    API for minutes before failing.
+    """
+    with open(path, "rb") as stream:
+        head = stream.read(_PLY_HEADER_LIMIT)
+    if not head.startswith(b"ply"):
+        raise ScanError(f"{path.name}: not a readable PLY file (it does not start with 'ply')")
+    if b"end_header" not in head:
+        raise ScanError(
+            f"{path.name}: not a readable PLY file (no end_header in its first {_PLY_HEADER_LIMIT // 1024} KiB)"
+        )
+    stream = io.BytesIO(head)
+    try:
+        header = plyfile.PlyData._parse_header(stream)
+    except plyfile.PlyParseError as exc:
+        raise ScanError(f"{path.name}: not a readable PLY file ({_ply_reason(exc)})") from None
+    except (ValueError, TypeError, UnicodeDecodeError, IndexError, MemoryError) as exc:
+        raise ScanError(f"{path.name}: not a readable PLY file (bad header: {exc})") from None
+    return header, stream.tell()
+
+
+def _check_declared_sizes(
+    path: Path, header: plyfile.PlyData, elements: list[plyfile.PlyElement], data_start: int
+) -> None:
+    """Refuse row counts the file is too short to hold, before anything is allocated for them.
+
+    plyfile allocates an array of the declared count up front, so a ten-line
+    file whose header declares 10^12 vertices would ask numpy for terabytes.
+    Every row takes at least a known number of bytes (binary: its fixed-size
+    fields; text: a character and a separator per property), which bounds
+    the count by the bytes that actually follow the header.
+    """
+    available = path.stat().st_size - data_start
+    needed = 0
+    for element in elements:
+        if element.count < 0:
+            raise ScanError(f"{path.name}: not a readable PLY file (element {element.name!r} has a negative count)")
+        needed += element.count * _min_row_bytes(element, header.text)
+        if needed > available:
+            raise ScanError(
+                f"{path.name}: the file is truncated or its header is wrong: it declares "
+                f"{element.count} {element.name!r} rows, more than the {available} bytes after the header can hold"
+            )
+
+
+def _min_row_bytes(element: plyfile.PlyElement, text: bool) -> int:
+    if text:
+        return max(1, 2 * len(element.properties))
+    size = 0
+    for prop in element.properties:
+        dtype = prop.len_dtype if isinstance(prop, plyfile.PlyListProperty) else prop.val_dtype
+        size += np.dtype(dtype).itemsize
+    return max(1, size)
+
+
+def _read_ply_elements(
+    path: Path, header: plyfile.PlyData, elements: list[plyfile.PlyElement], data_start: int
+) -> None:
+    """Fill ``elements`` (a prefix of the file's) with their data; later ones are never read.
+
+    A mesh's faces come after its vertices, and plyfile reads variable-length
+    lists row by row in Python (about 5 us a face): a scan only needs the
+    vertices, so skipping the rest keeps a 40M-face upload from costing minutes.
+    """
+    with open(path, "rb") as stream:
+        stream.seek(data_start)
+        data_stream = io.TextIOWrapper(stream, "ascii") if header.text else stream
+        for element in elements:
+            element._read(data_stream, header.text, header.byte_order, "c")
 
 
 def _ply_reason(exc: plyfile.PlyParseError) -> str:
@@ -190,9 +271,14 @@ def _ply_normals(vertex: plyfile.PlyElement) -> np.ndarray | None:
 
 
 def _read_xyz(path: Path, max_points: int | None) -> PointCloud:
-    header_line, first_data, delimiter = _xyz_layout(path)
+    header_line, first_data, delimiter, columns = _xyz_layout(path)
     if first_data is None:
         raise ScanError(f"{path.name}: the file contains no points (only comments or a header)")
+    if columns > _XYZ_MAX_COLUMNS:
+        raise ScanError(
+            f"{path.name}: line {first_data + 1} has {columns} values; an XYZ row holds x y z "
+            f"and at most {_XYZ_MAX_COLUMNS - 3} more columns"
+        )
     try:
         table = np.loadtxt(
             path,
@@ -200,7 +286,7 @@ def _read_xyz(path: Path, max_points: int | None) -> PointCloud:
             comments=list(_XYZ_COMMENTS),
             delimiter=delimiter,
             skiprows=header_line + 1 if header_line is not None else 0,
-            max_rows=max_points + 1 if max_points is not None else None,
+            max_rows=_xyz_max_rows(path, columns, max_points),
             ndmin=2,
             encoding="utf-8",
         )
@@ -215,6 +301,18 @@ def _read_xyz(path: Path, max_points: int | None) -> PointCloud:
     points = np.ascontiguousarray(table[:, :3])
     _check_finite(path.name, points, lambda i: f"line {_xyz_line_of_row(path, header_line, delimiter, i)}")
     return PointCloud(points=points, normals=_xyz_normals(table))
+
+
+def _xyz_max_rows(path: Path, columns: int, max_points: int | None) -> int:
+    """The most rows the file can hold, capped at one past ``max_points``.
+
+    numpy's loadtxt allocates ``max_rows`` x (columns of the first row) up
+    front: a 70 KB file whose first row has 30 000 values, read with
+    ``max_rows`` = 10 million, asks for 2 TB. Each value takes at least two
+    bytes (a digit and a separator), which bounds the rows by the file size.
+    """
+    possible = path.stat().st_size // (2 * max(columns, 1)) + 1
+    return possible if max_points is None else min(possible, max_points + 1)
 
 
 def _xyz_normals(table: np.ndarray) -> np.ndarray | None:
@@ -257,20 +355,22 @@ def _is_number(token: str) -> bool:
     return True
 
 
-def _xyz_layout(path: Path) -> tuple[int | None, int | None, str | None]:
-    """(header line, first data line, delimiter): a first non-numeric line is a header."""
+def _xyz_layout(path: Path) -> tuple[int | None, int | None, str | None, int]:
+    """(header line, first data line, delimiter, its number of values): a first
+    non-numeric line is a header."""
     with open(path, "rb") as handle:
         if b"\0" in handle.read(4096):
             raise ScanError(f"{path.name}: not a text file (it contains binary data)")
     header: int | None = None
     for number, line in _xyz_rows(path):
         delimiter = _delimiter(line)
-        if all(_is_number(t) for t in _split(line, delimiter)):
-            return header, number, delimiter
+        tokens = _split(line, delimiter)
+        if all(_is_number(t) for t in tokens):
+            return header, number, delimiter, len(tokens)
         if header is not None:
             raise ScanError(f"{path.name}: line {number + 1} is not numeric: {line[:60]!r}")
         header = number
-    return header, None, None
+    return header, None, None, 0
 
 
 def _delimiter(line: str) -> str | None:

@@ -24,8 +24,6 @@ import random
 import sys
 import tempfile
 import time
-import types
-import typing
 import uuid
 from pathlib import Path
 from typing import Any, Callable, Iterator
@@ -277,31 +275,6 @@ def _close_files(files: Any) -> None:
 # -- `selfsample submit` --------------------------------------------------------
 
 
-def _job_options(parser: argparse.ArgumentParser) -> list[str]:
-    """One option per JobParams field, so the CLI never lags behind the model."""
-    from selfsample.params import JobParams
-
-    group = parser.add_argument_group("job options (validated by the server; defaults: the mode's)")
-    names = []
-    for name, info in JobParams.model_fields.items():
-        flag = "--" + name.replace("_", "-")
-        help_text = info.description or ""
-        if _is_bool(info.annotation):
-            group.add_argument(flag, dest=name, action="store_true", default=None, help=help_text)
-        else:
-            group.add_argument(flag, dest=name, metavar=name.upper(), default=None, help=help_text)
-        names.append(name)
-    return names
-
-
-def _is_bool(annotation: Any) -> bool:
-    if annotation is bool:
-        return True
-    if isinstance(annotation, types.UnionType) or typing.get_origin(annotation) is typing.Union:
-        return bool in typing.get_args(annotation)
-    return False
-
-
 def add_submit_parser(subparsers: Any) -> None:
     """``selfsample submit SCAN --server URL ...`` (the lead's CLI calls this)."""
     p = subparsers.add_parser(
@@ -322,7 +295,9 @@ def add_submit_parser(subparsers: Any) -> None:
     p.add_argument("--timeout", type=float, default=None, help="give up waiting after this many seconds")
     p.add_argument("--retries", type=int, default=6, help="retries on connection errors and 5xx (default 6)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
-    names = _job_options(p)
+    from selfsample.cli import add_job_options
+
+    names = add_job_options(p)
     p.set_defaults(func=run_submit, _job_fields=names)
 
 

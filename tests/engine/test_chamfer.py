@@ -53,3 +53,12 @@ def test_gather_keeps_gradient_through_the_gathered_points():
     assert out.shape == (1, 2, 2, 3)
     assert pts.grad[0, 1].sum() == pytest.approx(9.0)   # picked 3 times x 3 coords
     assert pts.grad[0, 2].abs().sum() == 0
+
+
+def test_the_dense_cuda_path_agrees_with_the_kdtree_path():
+    """The CUDA code path (chunked cdist + topk) runs on CPU tensors too."""
+    from selfsample.knn import _knn_dense, _knn_kdtree
+
+    g = torch.Generator().manual_seed(2)
+    q, r = torch.rand(2, 300, 3, generator=g), torch.rand(2, 500, 3, generator=g)
+    assert torch.equal(_knn_dense(q, r, 4), _knn_kdtree(q, r, 4))

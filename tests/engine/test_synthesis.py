@@ -28,3 +28,15 @@ def test_untrained_network_reproduces_input_points():
     out = synthesise(Generator(), pts, 500, sources, torch.device("cpu"))
     d = np.linalg.norm(out[:, None, :] - pts[None, :, :], axis=2).min(axis=1)
     assert d.max() < 0.05
+
+
+def test_synthesis_feeds_subsets_distributed_like_the_training_sources():
+    """G is trained on sources with p_S positives; synthesis must feed the same
+    mix (uniform subsets pushed sharp-mode points off the surface)."""
+    torch.manual_seed(0)
+    pts = cube_surface(2000, seed=2).astype(np.float32)
+    labels = pts[:, 0] > 0                    # half the cube is 'positive'
+    sources = SubsetSampler(labels, 400, 0.85, 0.1, np.random.default_rng(3))
+    out = synthesise(Generator(), pts, 4000, sources, torch.device("cpu"))
+    # Untrained G copies its sources, so the output's positive share is p_S.
+    assert abs((out[:, 0] > 0).mean() - 0.1) < 0.03
