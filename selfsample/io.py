@@ -31,6 +31,9 @@ import plyfile
 MIN_POINTS = 100
 """Fewer points than this cannot give kNN normals, labels and two disjoint subsets."""
 
+MAX_COORDINATE = 1e30
+"""Larger coordinates overflow the engine's float arithmetic (squares pass 1e308); no unit needs them."""
+
 XYZ_SUFFIXES = (".xyz", ".txt", ".pts", ".csv")
 PLY_SUFFIXES = (".ply",)
 FORMATS = ("ply", "xyz")
@@ -121,6 +124,11 @@ def _check_points(name: str, points: np.ndarray, min_points: int, max_points: in
         raise ScanError(f"{name}: only {n} points; at least {min_points} are needed")
     extent = float(np.ptp(points, axis=0).max())
     magnitude = float(np.abs(points).max())
+    if not np.isfinite(extent) or magnitude > MAX_COORDINATE:
+        raise ScanError(
+            f"{name}: coordinates as large as {magnitude:.3g} are beyond any scan's range "
+            f"(at most {MAX_COORDINATE:g} in the file's units)"
+        )
     if extent <= 1e-12 * max(1.0, magnitude):
         raise ScanError(f"{name}: all {n} points are identical (the scan has no extent)")
 

@@ -18,14 +18,14 @@ Deviations from the reference code, and why:
 * Absolute (unit-frame) coordinates are the input features. G is trained
   on one shape, so knowing *where* a point is lets it learn where the
   shape's edges and sparse regions are.
-* Widths are a third to a half of the reference's so that an iteration
-  takes tens of milliseconds on two CPU cores (see the README's figures);
-  ``NetworkSpec`` can be widened for a GPU.
+* The first level keeps every point (see ``NetworkSpec``); the reference's
+  widths are kept for levels 2-4, whose point counts shrink by 4 each, so
+  an iteration stays cheap on two CPU cores (see the README's figures).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import torch
 from torch import nn
@@ -45,17 +45,25 @@ class LevelSpec:
 
 @dataclass(frozen=True)
 class NetworkSpec:
+    """Level 1 keeps every point (ratio 1.0): each point gets a feature of
+    its *own* neighbourhood, which is what lets G tell a point's noise from
+    the surface under it. With the reference's 0.7 ratio or PointNet++'s
+    usual 0.25, most points only see features interpolated from nearby
+    centres; measured on a noisy cube (denoise, 200 iterations) the mean
+    distance to the true surface was 0.0141 that way and 0.0090 this way
+    (input 0.0159). Levels 2-4 then shrink by 4 each for a wide context.
+    """
+
     levels: tuple[LevelSpec, ...] = (
-        LevelSpec(0.5, 16, (32, 32, 64)),
-        LevelSpec(0.5, 16, (64, 64, 128)),
-        LevelSpec(0.5, 16, (96, 96, 192)),
-        LevelSpec(0.5, 16, (128, 128, 256)),
+        LevelSpec(1.0, 16, (32, 32, 64)),
+        LevelSpec(0.25, 16, (64, 64, 128)),
+        LevelSpec(0.25, 16, (128, 128, 256)),
+        LevelSpec(0.25, 16, (256, 256, 512)),
     )
     # Feature propagation, coarsest first; one MLP per SA level.
-    fp_mlps: tuple[tuple[int, ...], ...] = ((256, 192), (192, 128), (128, 128), (128, 96))
+    fp_mlps: tuple[tuple[int, ...], ...] = ((256, 256), (256, 128), (128, 128), (128, 96))
     head: tuple[int, ...] = (64, 32)
     out_scale: float = 1e-3   # std of the last layer's weights: near-zero offsets at start
-    extra: dict = field(default_factory=dict, compare=False)
 
 
 class SharedMLP(nn.Module):

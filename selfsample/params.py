@@ -80,6 +80,10 @@ class JobParams(BaseModel):
     subset_size: int | None = Field(
         None, ge=64, le=200_000, description="points per source/target subset; default from input size"
     )
+    target_size: int | None = Field(
+        None, ge=64, le=800_000,
+        description="points per target subset; default: as many as the balance allows, up to 4x subset_size",
+    )
     p_target: float | None = Field(
         None, ge=0.0, le=1.0, description="share of positive points in each target subset"
     )
@@ -138,6 +142,19 @@ def default_subset_size(n_points: int) -> int:
     share = 0.1 * n_points
     size = max(share, min(2048, n_points // 2))
     return int(min(size, 4096, n_points // 2))
+
+
+def default_target_size(n_points: int, subset_size: int, n_positives: int, p_target: float | None) -> int:
+    """Targets only feed a kd-tree, not the network, so they can be larger
+    than sources at little cost; a denser target gives a much less noisy
+    Chamfer gradient. The size is capped so the target keeps its share of
+    positives (p_T) and leaves the source its points, and at 4x the source,
+    past which the kd-tree queries start to cost more than they give.
+    """
+    size = min(n_points - subset_size, 4 * subset_size)
+    if p_target is not None and 0 < p_target and n_positives > 0:
+        size = min(size, int(n_positives / p_target))
+    return max(subset_size, size)
 
 
 def default_output_points(n_points: int) -> int:

@@ -19,7 +19,7 @@ from selfsample.events import JobCanceled, ProgressCallback, ProgressEvent, Stag
 from selfsample.frame import fit_frame
 from selfsample.io import PointCloud
 from selfsample.labels import estimate_normals, label_points
-from selfsample.params import JobParams, Mode, default_output_points, default_subset_size
+from selfsample.params import JobParams, Mode, default_output_points, default_subset_size, default_target_size
 from selfsample.sampling import SubsetSampler
 from selfsample.synthesis import synthesise
 from selfsample.train import TrainConfig, Trainer, pick_device
@@ -44,6 +44,7 @@ class ConsolidationResult:
     input_points: int
     device: str
     subset_size: int = 0
+    target_size: int = 0
     balanced: bool = True               # False when the uniform fallback was used
     params: dict[str, Any] = field(default_factory=dict)
 
@@ -64,10 +65,19 @@ def resolve_subset_size(params: JobParams, n_points: int) -> int:
     return max(1, min(size, n_points // 2))
 
 
-def train_config(p: JobParams, subset_size: int) -> TrainConfig:
+def resolve_target_size(params: JobParams, n_points: int, subset_size: int, n_positives: int | None) -> int:
+    """The requested target size, or the default, within what the input allows."""
+    if params.target_size is not None:
+        return max(subset_size, min(params.target_size, n_points - subset_size))
+    p_target = params.p_target if n_positives is not None else None
+    return default_target_size(n_points, subset_size, n_positives or 0, p_target)
+
+
+def train_config(p: JobParams, subset_size: int, target_size: int | None = None) -> TrainConfig:
     """TrainConfig from resolved JobParams."""
     return TrainConfig(
         subset_size=subset_size,
+        target_size=target_size,
         batch_size=p.batch_size,
         lr=p.lr,
         max_iterations=p.max_iterations,
@@ -105,7 +115,8 @@ def consolidate(
     labels = label_cloud(cloud, p)
     balanced = p.mode is not Mode.denoise and MIN_POSITIVES <= labels.sum() <= n - MIN_POSITIVES
     subset_size = resolve_subset_size(p, n)
-    trainer = Trainer(unit, labels if balanced else None, train_config(p, subset_size), device)
+    target_size = resolve_target_size(p, n, subset_size, int(labels.sum()) if balanced else None)
+    trainer = Trainer(unit, labels if balanced else None, train_config(p, subset_size, target_size), device)
     outcome = trainer.run(emit, should_stop, checkpoint_path, checkpoint_every)
     if outcome.stop_reason is StopReason.canceled:
         raise JobCanceled("training was canceled")
@@ -114,7 +125,8 @@ def consolidate(
     emit(_synth_event(outcome, 0, n_out))
     n_new = max(n_out - n, 0) if p.include_input else n_out
     rng = np.random.default_rng(p.seed + 2)
-    sources = SubsetSampler(labels if balanced else None, subset_size, p.p_target, p.p_source, rng, n_points=n)
+    sources = SubsetSampler(labels if balanced else None, subset_size, p.p_target, p.p_source, rng,
+                            n_points=n, target_size=target_size)
     parts = [] if n_new == 0 else [
         synthesise(
             outcome.model, unit, n_new, sources, device,
@@ -122,12 +134,13 @@ def consolidate(
             on_chunk=lambda done, total: emit(_synth_event(outcome, done, total)),
         )
     ]
+    # The input joins in its own coordinates, so included points are exact.
+    parts = [frame.from_unit(part) for part in parts]
     if p.include_input:
-        parts.append(unit.astype(np.float32))
-    out_unit = np.concatenate(parts)
-    if len(out_unit) > n_out:
-        out_unit = out_unit[rng.choice(len(out_unit), size=n_out, replace=False)]
-    points = frame.from_unit(out_unit)
+        parts.append(np.asarray(cloud.points, dtype=np.float64))
+    points = np.concatenate(parts)
+    if len(points) > n_out:
+        points = points[rng.choice(len(points), size=n_out, replace=False)]
     normals = estimate_normals(points, min(NORMAL_K, len(points) - 1)).astype(np.float32)
     emit(ProgressEvent(stage=Stage.done, iteration=outcome.iterations, max_iterations=p.max_iterations,
                        elapsed=outcome.seconds, remaining=0.0, stop_reason=outcome.stop_reason))
@@ -143,6 +156,7 @@ def consolidate(
         input_points=n,
         device=str(device),
         subset_size=subset_size,
+        target_size=target_size,
         balanced=balanced,
         params=p.model_dump(mode="json"),
     )

@@ -1,9 +1,16 @@
 """Disjoint source/target subsets with re-balanced shares of positive points (paper, section 3.3).
 
-Each iteration draws a target T and a source S of ``m`` points each, never
-sharing a point (a shared point would let the network learn the identity).
-T holds ``round(p_target * m)`` positives and S ``round(p_source * m)``
-positives; the rest of each subset is negatives.
+Each iteration draws a source S of ``m`` points and a target T of ``t``
+points (``t = m`` unless a larger ``target_size`` is given), never sharing
+a point (a shared point would let the network learn the identity). T holds
+``round(p_target * t)`` positives and S ``round(p_source * m)`` positives;
+the rest of each subset is negatives.
+
+Why T may be larger than S: only S goes through the network, so a larger
+T costs a kd-tree query, not a forward pass, and a denser target makes the
+Chamfer gradient far less noisy (the nearest target of a predicted point
+is then decided by where the surface is, not by which sparse sample
+happened to be drawn).
 
 Both fractions count *positives*. The paper's prose says the source is
 "p_S percent negative points", but its Bernoulli formulation
@@ -41,6 +48,7 @@ class SubsetSampler:
         rng: np.random.Generator,
         *,
         n_points: int | None = None,
+        target_size: int | None = None,
     ) -> None:
         """``n_points`` is needed only when ``labels`` is None (plain random subsets)."""
         if labels is None:
@@ -56,6 +64,13 @@ class SubsetSampler:
                 f"subset_size={subset_size} must be between 1 and half the points ({n // 2}) "
                 "so source and target can be disjoint"
             )
+        target_size = subset_size if target_size is None else int(target_size)
+        if target_size < subset_size or target_size + subset_size > n:
+            raise ValueError(
+                f"target_size={target_size} must lie between subset_size={subset_size} and "
+                f"{n - subset_size} (the points the source leaves)"
+            )
+        self.target_size = target_size
         for name, p in (("p_target", p_target), ("p_source", p_source)):
             if not 0.0 <= p <= 1.0:
                 raise ValueError(f"{name}={p} must lie in [0, 1]")
@@ -76,24 +91,24 @@ class SubsetSampler:
 
     def _plan(self, p_target: float, p_source: float) -> tuple[int, int]:
         """Positives in T and in S, after topping up whichever class runs short."""
-        m = self.subset_size
+        m, t = self.subset_size, self.target_size
         n_pos, n_neg = self._positives.size, self._negatives.size
-        t_pos = _share(p_target, m, n_pos, n_neg)
-        s_pos = _share(p_source, m, n_pos - t_pos, n_neg - (m - t_pos))
+        t_pos = _share(p_target, t, n_pos, n_neg)
+        s_pos = _share(p_source, m, n_pos - t_pos, n_neg - (t - t_pos))
         return t_pos, s_pos
 
     def sample(self) -> tuple[np.ndarray, np.ndarray]:
-        """(source, target): two disjoint (m,) int64 index arrays into the input."""
-        m = self.subset_size
+        """(source, target): disjoint (m,) and (t,) int64 index arrays into the input."""
+        m, t = self.subset_size, self.target_size
         t_pos, s_pos = self.target_positives, self.source_positives
         pos = _draw(self.rng, self._positives, t_pos + s_pos)
-        neg = _draw(self.rng, self._negatives, (m - t_pos) + (m - s_pos))
-        target = np.concatenate([pos[:t_pos], neg[: m - t_pos]])
-        source = np.concatenate([pos[t_pos:], neg[m - t_pos :]])
+        neg = _draw(self.rng, self._negatives, (t - t_pos) + (m - s_pos))
+        target = np.concatenate([pos[:t_pos], neg[: t - t_pos]])
+        source = np.concatenate([pos[t_pos:], neg[t - t_pos :]])
         return self._shuffled(source), self._shuffled(target)
 
     def sample_batch(self, batch: int) -> tuple[np.ndarray, np.ndarray]:
-        """(source, target) of shape (batch, m): ``batch`` independent pairs."""
+        """(source, target) of shapes (batch, m) and (batch, t): independent pairs."""
         pairs = [self.sample() for _ in range(batch)]
         return np.stack([s for s, _ in pairs]), np.stack([t for _, t in pairs])
 

@@ -49,6 +49,7 @@ class TrainConfig:
     p_target: float
     p_source: float
     seed: int
+    target_size: int | None = None  # None: the same as subset_size
     squared_loss: bool = True
     ema_decay: float = 0.995
     probes: int = 2
@@ -118,7 +119,8 @@ class Trainer:
         torch.manual_seed(config.seed)
         n = self.points_np.shape[0]
         self.sampler = SubsetSampler(
-            labels, config.subset_size, config.p_target, config.p_source, self.rng, n_points=n
+            labels, config.subset_size, config.p_target, config.p_source, self.rng,
+            n_points=n, target_size=config.target_size,
         )
         self.model = Generator(config.spec).to(device)
         self.ema = AveragedModel(self.model, multi_avg_fn=warmup_ema(config.ema_decay), use_buffers=True)
@@ -129,7 +131,7 @@ class Trainer:
         # training got; the training RNG stays untouched by evaluation.
         probe_sampler = SubsetSampler(
             labels, config.subset_size, config.p_target, config.p_source, np.random.default_rng(config.seed + 1),
-            n_points=n,
+            n_points=n, target_size=config.target_size,
         )
         src, tgt = probe_sampler.sample_batch(config.probes)
         self.probe_src = self.points[torch.from_numpy(src).to(device)]
@@ -249,6 +251,7 @@ class Trainer:
             "version": CHECKPOINT_VERSION,
             "n_points": int(self.points_np.shape[0]),
             "subset_size": self.cfg.subset_size,
+            "target_size": self.cfg.target_size,
             "seed": self.cfg.seed,
         }
 

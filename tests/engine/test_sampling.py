@@ -117,3 +117,19 @@ def test_sample_batch_stacks_independent_pairs():
 def test_impossible_requests_are_refused(args, phrase):
     with pytest.raises(ValueError, match=phrase):
         SubsetSampler(*args, np.random.default_rng(0))
+
+
+def test_a_larger_target_keeps_its_positive_share_and_stays_disjoint():
+    labels = np.zeros(5000, dtype=bool)
+    labels[:2000] = True
+    sampler = SubsetSampler(labels, 500, 0.85, 0.2, np.random.default_rng(0), target_size=2000)
+    src, tgt = sampler.sample()
+    assert src.shape == (500,) and tgt.shape == (2000,)
+    assert np.intersect1d(src, tgt).size == 0
+    assert labels[tgt].mean() == pytest.approx(0.85, abs=0.01)
+    assert labels[src].mean() == pytest.approx(0.2, abs=0.01)
+
+
+def test_a_target_that_leaves_the_source_too_few_points_is_refused():
+    with pytest.raises(ValueError, match="target_size"):
+        SubsetSampler(None, 400, 0.5, 0.5, np.random.default_rng(0), n_points=1000, target_size=700)
