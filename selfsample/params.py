@@ -8,7 +8,9 @@ stored job record still shows what the client actually asked for.
 Where the defaults come from (see ``../shared/reference/NOTES.md``):
 
 * sharp: the lamp demo (curvature labels, k=40, p_T/p_S = 0.85/0.2).
-* sparse: the candle demo (density labels, k=10, p_T/p_S = 0.9/0.1).
+* sparse: the candle demo (density labels, k=10, p_S = 0.1); p_T is, unless
+  given, the positives' share of the surface area, capped at the demo's 0.9
+  (see :func:`selfsample.pipeline.sparse_target_share`).
 * denoise: the noised-camera demo (random disjoint subsets, k=40).
 
 Learning rates, subset sizes and batch sizes are scaled for the CPU-first

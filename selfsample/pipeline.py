@@ -18,7 +18,7 @@ import numpy as np
 from selfsample.events import JobCanceled, ProgressCallback, ProgressEvent, Stage, StopReason, StopRequest
 from selfsample.frame import fit_frame
 from selfsample.io import PointCloud
-from selfsample.labels import estimate_normals, label_points
+from selfsample.labels import density, estimate_normals, label_points
 from selfsample.params import JobParams, Mode, default_output_points, default_subset_size, default_target_size
 from selfsample.sampling import SubsetSampler
 from selfsample.synthesis import synthesise
@@ -29,6 +29,7 @@ from selfsample.train import TrainConfig, Trainer, pick_device
 # subsets (the paper's advice for low-resolution inputs).
 MIN_POSITIVES = 64
 NORMAL_K = 16
+SPARSE_MAX_P_TARGET = 0.9   # the candle demo's p_T: never ask for more
 
 
 @dataclass
@@ -63,6 +64,21 @@ def resolve_subset_size(params: JobParams, n_points: int) -> int:
     (source and target must be disjoint)."""
     size = params.subset_size or default_subset_size(n_points)
     return max(1, min(size, n_points // 2))
+
+
+def sparse_target_share(unit: np.ndarray, labels: np.ndarray, k: int) -> float:
+    """The share of the *surface* the positives (sparse points) cover.
+
+    A point stands for a patch of area ~ r_k^2 (r_k its k-th neighbour
+    distance, from the density k / r_k^3). A target with this share of
+    positives is uniform over the surface, which is what sparse mode is
+    for. A fixed p_T = 0.9 instead asks for 90% of the points in the sparse
+    region whatever its size: on a sphere whose sparse half held 9% of the
+    points, the output put 56% of its points there (an overshoot, not a
+    uniform cloud), and the long moves it took left the surface.
+    """
+    area = (k / density(unit, k)) ** (2.0 / 3.0)
+    return float(area[labels].sum() / area.sum())
 
 
 def resolve_target_size(params: JobParams, n_points: int, subset_size: int, n_positives: int | None) -> int:
@@ -114,6 +130,9 @@ def consolidate(
     unit = frame.to_unit(cloud.points)
     labels = label_cloud(cloud, p)
     balanced = p.mode is not Mode.denoise and MIN_POSITIVES <= labels.sum() <= n - MIN_POSITIVES
+    if balanced and p.mode is Mode.sparse and params.p_target is None:
+        share = sparse_target_share(unit, labels, p.k)
+        p = p.model_copy(update={"p_target": float(np.clip(share, p.p_source, SPARSE_MAX_P_TARGET))})
     subset_size = resolve_subset_size(p, n)
     target_size = resolve_target_size(p, n, subset_size, int(labels.sum()) if balanced else None)
     trainer = Trainer(unit, labels if balanced else None, train_config(p, subset_size, target_size), device)
