@@ -143,6 +143,7 @@ class Trainer:
         self.elapsed_before = 0.0
         self.history: list[dict[str, Any]] = []
         self.resumed_from: int | None = None
+        self.criterion_said_stop = False
 
     # ---- one step -------------------------------------------------------
     def step(self) -> float:
@@ -193,39 +194,46 @@ class Trainer:
         losses: list[float] = []
         last = self.history[-1] if self.history else None
         reason: StopReason | None = None
-        while reason is None:
-            elapsed = self.elapsed_before + time.monotonic() - start
-            if should_stop is not None and should_stop():
-                reason = StopReason.canceled
-                break
-            if self.iteration >= cfg.max_iterations:
-                reason = StopReason.max_iterations
-                break
-            if elapsed >= cfg.time_budget:
-                reason = StopReason.time_budget
-                break
+        while (reason := self._limit_reached(should_stop, start)) is None:
             losses.append(self.step())
             if self.iteration % cfg.eval_interval == 0:
-                ev = self.evaluate(float(np.mean(losses)))
+                last = self._evaluate_and_judge(losses)
                 losses.clear()
-                last = ev.to_dict()
-                self.history.append(last)
-                verdict = self.criterion.update(ev)
-                if verdict is Verdict.lower_lr:
-                    for group in self.opt.param_groups:
-                        group["lr"] *= cfg.lr_factor
-                elif verdict is Verdict.stop:
+                if self.criterion_said_stop:
                     reason = StopReason.converged
             if checkpoint_path is not None and self.iteration % checkpoint_every == 0:
                 self.save_checkpoint(Path(checkpoint_path), self.elapsed_before + time.monotonic() - start)
-            if self.iteration % cfg.progress_every == 0 or reason is not None:
-                emit(self._event(start, losses, last, reason))
+            if reason is not None:
+                break
+            if self.iteration % cfg.progress_every == 0:
+                emit(self._event(start, losses, last, None))
         seconds = self.elapsed_before + time.monotonic() - start
         emit(self._event(start, losses, last, reason))
         if checkpoint_path is not None and reason is not StopReason.canceled:
             self.save_checkpoint(Path(checkpoint_path), seconds)
         self.ema.module.eval()
         return TrainOutcome(self.ema.module, reason, self.iteration, seconds, list(self.history), self.resumed_from)
+
+    def _limit_reached(self, should_stop: StopRequest | None, start: float) -> StopReason | None:
+        """The first of: the caller's stop request, the iteration cap, the budget."""
+        if should_stop is not None and should_stop():
+            return StopReason.canceled
+        if self.iteration >= self.cfg.max_iterations:
+            return StopReason.max_iterations
+        if self.elapsed_before + time.monotonic() - start >= self.cfg.time_budget:
+            return StopReason.time_budget
+        return None
+
+    def _evaluate_and_judge(self, losses: list[float]) -> dict[str, Any]:
+        """One novelty evaluation; applies the criterion's verdict."""
+        ev = self.evaluate(float(np.mean(losses)))
+        self.history.append(ev.to_dict())
+        verdict = self.criterion.update(ev)
+        if verdict is Verdict.lower_lr:
+            for group in self.opt.param_groups:
+                group["lr"] *= self.cfg.lr_factor
+        self.criterion_said_stop = verdict is Verdict.stop
+        return self.history[-1]
 
     def _event(self, start: float, losses: list[float], last: dict | None, reason: StopReason | None) -> ProgressEvent:
         cfg = self.cfg

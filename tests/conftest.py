@@ -10,6 +10,9 @@ the service's worker class and the test's settings in their environment.
 from __future__ import annotations
 
 import os
+
+# Before anything imports torch: see selfsample/__init__.py.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 import shutil
 import signal
 import socket

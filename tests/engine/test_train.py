@@ -94,3 +94,12 @@ def test_asking_for_cuda_without_one_is_a_clear_error():
     with pytest.raises(RuntimeError, match="no CUDA device"):
         pick_device("cuda")
     assert pick_device("auto").type == "cpu"
+
+
+def test_the_novelty_criterion_ends_a_run_that_has_stopped_improving():
+    """With a vanishing learning rate nothing changes: the run must end as
+    converged soon after min_iterations, long before max_iterations."""
+    out = make(config(lr=1e-12, patience=2, eval_interval=5, min_iterations=40, max_iterations=2000)).run()
+    assert out.stop_reason is StopReason.converged
+    assert 40 <= out.iterations < 200
+    assert out.history[-1]["iteration"] == out.iterations
