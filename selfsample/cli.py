@@ -73,7 +73,10 @@ class CliError(Exception):
 def _progress_bar(total: int):
     from tqdm import tqdm
 
-    bar = tqdm(total=total, unit="it", dynamic_ncols=True, file=sys.stderr)
+    # tqdm's own ETA would assume every iteration up to max_iterations runs;
+    # the engine's estimate also knows the time budget, so show that.
+    bar = tqdm(total=total, unit="it", dynamic_ncols=True, file=sys.stderr,
+               bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} [{elapsed}, {rate_fmt}{postfix}]")
 
     def on_event(ev) -> None:
         if ev.stage.value == "training":
@@ -84,6 +87,8 @@ def _progress_bar(total: int):
                 post["loss"] = f"{ev.loss:.2e}"
             if ev.novelty is not None:
                 post["novelty"] = f"{ev.novelty:.3f}"
+            if ev.remaining is not None:
+                post["left"] = f"{ev.remaining:.0f}s"
             bar.set_postfix(post, refresh=False)
             bar.refresh()
         elif ev.stage.value == "synthesising":

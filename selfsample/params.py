@@ -80,7 +80,7 @@ class JobParams(BaseModel):
         300, ge=0, description="the stop criterion never fires before this many iterations"
     )
     subset_size: int | None = Field(
-        None, ge=64, le=200_000, description="points per source/target subset; default from input size"
+        None, ge=64, le=200_000, description="points per source subset; default: 10% of the input within [2048, 2048 on CPU / 8192 on CUDA]"
     )
     target_size: int | None = Field(
         None, ge=64, le=800_000,
@@ -130,20 +130,21 @@ class JobParams(BaseModel):
         )
 
 
-def default_subset_size(n_points: int) -> int:
+def default_subset_size(n_points: int, cap: int = 2048) -> int:
     """Subset size for an input of ``n_points``.
 
     The paper uses 5-10% of the input; below ~20k input points that is too
     few points to describe the shape, so small inputs use a larger share
-    (at most half, so source and target stay disjoint). The cap keeps an
-    iteration cheap on CPU; the reference code's 12-14k suits a GPU and can
-    be asked for explicitly.
+    (at most half, so source and target stay disjoint). ``cap`` bounds the
+    cost of an iteration: 2048 on CPU, where more iterations beat bigger
+    subsets within a time budget (the paper finds the method insensitive
+    to the subset size), 8192 on a GPU (the reference code recommends
+    12-14k there; ask for it explicitly).
     """
     if n_points < 2:
         raise ValueError("need at least two points")
-    share = 0.1 * n_points
-    size = max(share, min(2048, n_points // 2))
-    return int(min(size, 4096, n_points // 2))
+    size = max(0.1 * n_points, min(2048, n_points // 2))
+    return int(min(size, cap, n_points // 2))
 
 
 def default_target_size(n_points: int, subset_size: int, n_positives: int, p_target: float | None) -> int:

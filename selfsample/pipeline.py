@@ -59,10 +59,10 @@ def label_cloud(cloud: PointCloud, params: JobParams) -> np.ndarray:
     return label_points(unit, p.mode, p.k, p.seed)
 
 
-def resolve_subset_size(params: JobParams, n_points: int) -> int:
-    """The requested size, or the default, never more than half the input
-    (source and target must be disjoint)."""
-    size = params.subset_size or default_subset_size(n_points)
+def resolve_subset_size(params: JobParams, n_points: int, device: str = "cpu") -> int:
+    """The requested size, or the default for the device, never more than
+    half the input (source and target must be disjoint)."""
+    size = params.subset_size or default_subset_size(n_points, cap=8192 if device == "cuda" else 2048)
     return max(1, min(size, n_points // 2))
 
 
@@ -133,7 +133,7 @@ def consolidate(
     if balanced and p.mode is Mode.sparse and params.p_target is None:
         share = sparse_target_share(unit, labels, p.k)
         p = p.model_copy(update={"p_target": float(np.clip(share, p.p_source, SPARSE_MAX_P_TARGET))})
-    subset_size = resolve_subset_size(p, n)
+    subset_size = resolve_subset_size(p, n, device.type)
     target_size = resolve_target_size(p, n, subset_size, int(labels.sum()) if balanced else None)
     trainer = Trainer(unit, labels if balanced else None, train_config(p, subset_size, target_size), device)
     outcome = trainer.run(emit, should_stop, checkpoint_path, checkpoint_every)
