@@ -1,3 +1,3 @@
-"""Benchmarks of the engine: ``quality`` compares consolidation results with
-classical methods on cases with a known ground truth (``python -m
-benchmarks.quality``)."""
+"""The project's benchmarks, each a package run with ``python -m``; e.g.
+``python -m benchmarks.quality`` compares consolidation results with
+classical methods on cases with a known ground truth."""

@@ -1,0 +1,222 @@
+"""The benchmark's inputs, made deterministically from ``../shared/data``.
+
+Every case lives in one normalised frame: the ground-truth mesh (or, for a
+real scan, the scan itself) is centred on its bounding-box centre and scaled
+to a bounding-box diagonal of 1. Noise levels, thresholds and densities are
+therefore fractions of the diagonal and comparable between cases, and the
+engine sees the same coordinates as the metrics.
+
+Fixed seeds make a case bit-identical between runs, so a table row can be
+recomputed by anyone from the code alone; generated files are never committed.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+#: Where the meshes and scans live unless ``--data`` or ``SELFSAMPLE_DATA`` says otherwise.
+DEFAULT_DATA_DIR = Path(__file__).resolve().parents[2].parent / "shared" / "data"
+
+CASE_NAMES = ("sharp", "sparse", "denoise-0.5", "denoise-1.0", "anchor", "leg")
+
+#: Points per synthetic case (the issue asks for about 20k).
+CASE_POINTS = 20_000
+
+
+class DataMissing(RuntimeError):
+    """A case's source file is absent; the caller skips the case with this reason."""
+
+
+@dataclass(frozen=True)
+class Case:
+    """One benchmark input and what is known about its truth.
+
+    ``noise_sigma`` is the per-axis standard deviation of the added Gaussian
+    noise in the unit frame (0 when none was added or it is unknown);
+    ``target_points`` is the output size every upsampling method is asked
+    for, so methods are compared at the same size. It is 2x the input for
+    the upsampling cases because CGAL's EAR grows superlinearly past that
+    (on the sharp case: 30k points 0.4 s, 40k 5.4 s, 50k 26 s, 80k 342 s).
+    """
+
+    name: str
+    kind: str  # sharp | sparse | denoise | real
+    mode: str  # the engine mode that fits the case
+    points: np.ndarray
+    mesh: trimesh.Trimesh | None
+    noise_sigma: float
+    has_outliers: bool
+    target_points: int
+    description: str
+    seed: int
+    facts: dict = field(default_factory=dict)
+
+    @property
+    def n(self) -> int:
+        return len(self.points)
+
+
+def data_dir(override: str | Path | None = None) -> Path:
+    """The folder with fandisk.obj, spot.obj, anchor.xyz and scanned_leg.xyz."""
+    if override is not None:
+        return Path(override)
+    env = os.environ.get("SELFSAMPLE_DATA")
+    return Path(env) if env else DEFAULT_DATA_DIR
+
+
+def _require(path: Path) -> Path:
+    if not path.is_file():
+        raise DataMissing(f"{path} is absent (the shared data folder is not mounted here)")
+    return path
+
+
+def normalised_mesh(path: Path) -> trimesh.Trimesh:
+    """The mesh centred on its bounding box and scaled to a unit diagonal."""
+    mesh = trimesh.load(_require(path), force="mesh", process=True)
+    mesh.apply_translation(-mesh.bounds.mean(axis=0))
+    mesh.apply_scale(1.0 / float(np.linalg.norm(mesh.extents)))
+    return mesh
+
+
+def normalise_points(points: np.ndarray) -> np.ndarray:
+    """``points`` centred on their bounding box and scaled to a unit diagonal."""
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    return (points - (lo + hi) / 2) / float(np.linalg.norm(hi - lo))
+
+
+def sample_uniform(mesh: trimesh.Trimesh, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """``n`` area-uniform surface samples and the faces they lie on."""
+    pts, faces = trimesh.sample.sample_surface(mesh, n, seed=seed)
+    return np.asarray(pts, dtype=np.float64), np.asarray(faces)
+
+
+def add_noise(points: np.ndarray, sigma: float, rng: np.random.Generator) -> np.ndarray:
+    """Isotropic Gaussian noise, ``sigma`` per axis (unit frame)."""
+    return points + rng.normal(0.0, sigma, points.shape)
+
+
+def replace_with_outliers(
+    points: np.ndarray, share: float, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """Replace ``share`` of the points by uniform points in the bounding box
+    grown by 10%, the classic model of stray scanner returns.
+
+    Returns the new cloud and the indices that were replaced.
+    """
+    out = points.copy()
+    idx = rng.choice(len(points), size=int(round(share * len(points))), replace=False)
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    pad = 0.1 * (hi - lo)
+    out[idx] = rng.uniform(lo - pad, hi + pad, size=(len(idx), 3))
+    return out, idx
+
+
+def sample_graded(
+    mesh: trimesh.Trimesh, n: int, ratio: float, seed: int, pool_factor: int = 20
+) -> np.ndarray:
+    """``n`` samples whose density falls linearly by ``ratio`` along the
+    mesh's longest axis.
+
+    A large uniform pool is thinned with probability proportional to
+    ``1 + (ratio - 1) * t`` (t in [0, 1] along the axis), so the densest end
+    is ``ratio`` times denser than the sparsest; the pool is 20x the output,
+    so drawing without replacement barely flattens the profile.
+    """
+    pool, _ = sample_uniform(mesh, n * pool_factor, seed)
+    axis = int(np.argmax(mesh.extents))
+    coord = pool[:, axis]
+    t = (coord - coord.min()) / (coord.max() - coord.min())
+    weight = 1.0 + (ratio - 1.0) * t
+    rng = np.random.default_rng(seed + 1)
+    pick = rng.choice(len(pool), size=n, replace=False, p=weight / weight.sum())
+    return pool[pick]
+
+
+def make_sharp(root: Path, n: int = CASE_POINTS) -> Case:
+    """fandisk, uniform, noise 0.5% of the diagonal, 2% outliers."""
+    seed, sigma, share = 11, 0.005, 0.02
+    mesh = normalised_mesh(root / "fandisk.obj")
+    pts, _ = sample_uniform(mesh, n, seed)
+    rng = np.random.default_rng(seed)
+    pts = add_noise(pts, sigma, rng)
+    pts, _ = replace_with_outliers(pts, share, rng)
+    return Case(
+        name="sharp", kind="sharp", mode="sharp", points=pts, mesh=mesh, noise_sigma=sigma,
+        has_outliers=True, target_points=2 * n, seed=seed,
+        description=f"fandisk, {n} uniform samples, Gaussian noise sigma={sigma} (of the diagonal), {share:.0%} outliers",
+    )
+
+
+def make_sparse(root: Path, n: int = CASE_POINTS) -> Case:
+    """spot, density graded 10x along its longest axis, no noise."""
+    seed, ratio = 12, 10.0
+    mesh = normalised_mesh(root / "spot.obj")
+    pts = sample_graded(mesh, n, ratio, seed)
+    return Case(
+        name="sparse", kind="sparse", mode="sparse", points=pts, mesh=mesh, noise_sigma=0.0,
+        has_outliers=False, target_points=2 * n, seed=seed,
+        description=f"spot, {n} samples, density falling {ratio:g}x linearly along the longest axis, no noise",
+        facts={"density_ratio": ratio},
+    )
+
+
+def make_denoise(root: Path, percent: float, n: int = CASE_POINTS) -> Case:
+    """fandisk, uniform, Gaussian noise of ``percent``% of the diagonal."""
+    seed, sigma = 13 + int(percent * 10), percent / 100.0
+    mesh = normalised_mesh(root / "fandisk.obj")
+    pts, _ = sample_uniform(mesh, n, seed)
+    pts = add_noise(pts, sigma, np.random.default_rng(seed))
+    return Case(
+        name=f"denoise-{percent:.1f}", kind="denoise", mode="denoise", points=pts, mesh=mesh,
+        noise_sigma=sigma, has_outliers=False, target_points=n, seed=seed,
+        description=f"fandisk, {n} uniform samples, Gaussian noise sigma={sigma} (of the diagonal)",
+    )
+
+
+def make_real(root: Path, name: str, max_points: int) -> Case:
+    """A real scan (no ground truth), normalised, randomly thinned to ``max_points``."""
+    files = {"anchor": ("anchor.xyz", "sharp"), "leg": ("scanned_leg.xyz", "sparse")}
+    fname, mode = files[name]
+    raw = np.loadtxt(_require(root / fname), dtype=np.float64, usecols=(0, 1, 2))
+    seed = 14 if name == "anchor" else 15
+    total = len(raw)
+    if total > max_points:
+        raw = raw[np.random.default_rng(seed).choice(total, size=max_points, replace=False)]
+    pts = normalise_points(raw)
+    return Case(
+        name=name, kind="real", mode=mode, points=pts, mesh=None, noise_sigma=0.0,
+        has_outliers=False, target_points=2 * len(pts), seed=seed,
+        description=f"{fname}: {total} scanned points" + (f", randomly thinned to {len(pts)}" if total > len(pts) else ""),
+    )
+
+
+def build_case(name: str, root: Path, *, real_max_points: int = CASE_POINTS, points: int = CASE_POINTS) -> Case:
+    """The case called ``name`` (one of :data:`CASE_NAMES`); raises DataMissing.
+
+    ``points`` sizes the synthetic cases (smaller for quick tuning runs and
+    tests; the report uses the default).
+    """
+    if name == "sharp":
+        return make_sharp(root, points)
+    if name == "sparse":
+        return make_sparse(root, points)
+    if name.startswith("denoise-"):
+        return make_denoise(root, float(name.split("-", 1)[1]), points)
+    if name in ("anchor", "leg"):
+        return make_real(root, name, real_max_points)
+    raise ValueError(f"unknown case {name!r}; known: {', '.join(CASE_NAMES)}")
+
+
+def write_case(case: Case, folder: Path) -> Path:
+    """Write the case's input as ``<name>.xyz`` so it can be fed to the CLI or service."""
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / f"{case.name}.xyz"
+    tmp = path.with_suffix(".xyz.tmp")
+    np.savetxt(tmp, case.points, fmt="%.7f")
+    tmp.replace(path)
+    return path

@@ -1,0 +1,355 @@
+"""The report: markdown tables per case kind, the issue's criteria, figures.
+
+Everything here reads ``results.json`` and the saved output clouds only, so
+``python -m benchmarks.quality --report-only`` rebuilds the report in seconds.
+"""
+
+from __future__ import annotations
+
+import math
+import shutil
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import metrics as m
+from .evaluate import DENSITY_K, OUTLIER_FLOOR, OUTLIER_SIGMAS, TAUS
+from .methods import METHODS
+
+KIND_ORDER = ("sharp", "sparse", "denoise", "real")
+#: Hand-written: where the engine falls short, by how much, what was tried. Appended when present.
+CLOSING_NOTE = Path(__file__).resolve().parent / "closing-note.md"
+KIND_TITLES = {
+    "sharp": "Sharp features (mode sharp)",
+    "sparse": "Sparse regions (mode sparse)",
+    "denoise": "Denoising (mode denoise)",
+    "real": "Real scans (no ground truth)",
+}
+
+T0, T1 = (f"{t:g}" for t in TAUS)
+#: (metric key, column header) per case kind; "ratio" is input IQR / this IQR.
+COLUMNS: dict[str, list[tuple[str, str]]] = {
+    "sharp": [("n_eval", "points"), (f"f@{T0}", f"F@{T0}"), (f"precision@{T0}", "P"), (f"recall@{T0}", "R"),
+              (f"f@{T1}", f"F@{T1}"), ("nerr_in_out", "normal err in+out (deg)"), ("nerr_out", "normal err out (deg)"),
+              ("dist_mean", "dist mean"), ("dist_p95", "dist p95"), ("outlier_share", "outliers"), ("seconds", "s")],
+    "sparse": [("n_out", "points"), ("density_iqr", "density IQR"), ("ratio", "input IQR / IQR"),
+               ("density_rel_iqr", "IQR / median"), ("coverage_p95", "coverage p95"), ("dist_mean", "dist mean"),
+               ("dist_p95", "dist p95"), ("seconds", "s")],
+    "denoise": [("n_out", "points"), ("dist_mean", "dist mean"), ("dist_p95", "dist p95"),
+                ("outlier_share", "outliers"), ("nerr_out", "sharp normal err (deg)"), (f"f@{T0}", f"F@{T0}"),
+                ("seconds", "s")],
+    "real": [("n_out", "points"), ("density_iqr", "density IQR"), ("ratio", "input IQR / IQR"),
+             ("density_rel_iqr", "IQR / median"), ("seconds", "s")],
+}
+
+
+def fmt(value: float | None) -> str:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "-"
+    if abs(value) >= 1e5 or (0 < abs(value) < 1e-3):
+        return f"{value:.3g}"
+    if float(value).is_integer():
+        return f"{int(value)}"
+    return f"{value:.4g}"
+
+
+def metric(row: dict[str, Any], key: str, input_row: dict[str, Any] | None) -> float | None:
+    if row.get("status") != "ok":
+        return None
+    if key == "seconds":
+        return round(row["seconds"], 1)
+    if key == "ratio":
+        if not input_row or input_row.get("status") != "ok":
+            return None
+        return input_row["metrics"]["density_iqr"] / row["metrics"]["density_iqr"]
+    return row["metrics"].get(key)
+
+
+def method_order(names: list[str]) -> list[str]:
+    known = [n for n in METHODS if n in names]
+    return known + sorted(n for n in names if n not in METHODS)
+
+
+def kind_table(results: dict[str, Any], kind: str) -> list[str]:
+    """One markdown table: rows = methods, columns = metrics (prefixed by case when a kind has several)."""
+    names = [c for c, rec in results["cases"].items() if rec["kind"] == kind and c in results["runs"]]
+    if not names:
+        return []
+    cols = COLUMNS[kind]
+    header = ["method"] + [(f"{c}: {h}" if len(names) > 1 else h) for c in names for _, h in cols]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    methods = method_order(sorted({mm for c in names for mm in results["runs"][c]}))
+    notes: list[str] = []
+    for meth in methods:
+        rows = [results["runs"][c].get(meth, {}) for c in names]
+        # "not run on <kind> cases" is the design (README, Methods), not news
+        notes += [f"- `{meth}` on `{c}`: {r['status']}: {r['reason']}" for c, r in zip(names, rows)
+                  if r.get("status") in ("skipped", "failed") and not r["reason"].startswith("not run on")]
+        if not any(r.get("status") == "ok" for r in rows):
+            continue
+        cells = [meth]
+        for c, row in zip(names, rows):
+            cells += [fmt(metric(row, key, results["runs"][c].get("input"))) for key, _ in cols]
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines + ([""] + sorted(set(notes)) if notes else [])
+
+
+def _get(results: dict[str, Any], case: str, meth: str, key: str) -> float | None:
+    row = results["runs"].get(case, {}).get(meth)
+    if not row or row.get("status") != "ok":
+        return None
+    return metric(row, key, results["runs"][case].get("input"))
+
+
+def _best(results: dict[str, Any], case: str, methods: tuple[str, ...], key: str, pick) -> float | None:
+    values = [v for v in (_get(results, case, mm, key) for mm in methods) if v is not None]
+    return pick(values) if values else None
+
+
+def criteria(results: dict[str, Any]) -> list[str]:
+    """The issue's "what shows it is done", checked against the measured rows."""
+    rows: list[tuple[str, float | None, float | None, bool | None]] = []
+    below, above = (lambda a, b: a < b), (lambda a, b: a > b)
+
+    def add(what: str, ours: float | None, ref: float | None, met=None) -> None:
+        rows.append((what, ours, ref, None if met is None or ours is None or ref is None else met(ours, ref)))
+
+    ears = ("ear", "ear-edge")
+    if "sharp" in results["runs"]:
+        add(f"sharp: edge F@{T0} above the best EAR's ({', '.join(ears)})", _get(results, "sharp", "ours", f"f@{T0}"),
+            _best(results, "sharp", ears, f"f@{T0}", max), above)
+        add("sharp: sharp-region normal error (in+out) below the best EAR's", _get(results, "sharp", "ours", "nerr_in_out"),
+            _best(results, "sharp", ears, "nerr_in_out", min), below)
+    if "sparse" in results["runs"]:
+        add("sparse: density IQR at least 2.5x tighter than the input's (input IQR / IQR)",
+            _get(results, "sparse", "ours", "ratio"), 2.5, lambda a, b: a >= b)
+        add("sparse: no holes (coverage p95 not above the input's)", _get(results, "sparse", "ours", "coverage_p95"),
+            _get(results, "sparse", "input", "coverage_p95"), lambda a, b: a <= b)
+        add("sparse: ours' input IQR / IQR vs WLOP's (the paper: WLOP about 1, no tightening)",
+            _get(results, "sparse", "ours", "ratio"), _get(results, "sparse", "wlop", "ratio"), above)
+    smoothers = ("bilateral", "jet", "wlop")
+    for case, rec in results["cases"].items():
+        if rec["kind"] == "denoise" and case in results["runs"]:
+            add(f"{case}: mean distance to the surface below the best CGAL smoother's ({', '.join(smoothers)})",
+                _get(results, case, "ours", "dist_mean"), _best(results, case, smoothers, "dist_mean", min), below)
+    lines = ["| criterion | ours | reference | ours / reference | met |", "|---|---|---|---|---|"]
+    for what, ours, ref, ok in rows:
+        ratio = ours / ref if ours is not None and ref else None
+        lines.append(f"| {what} | {fmt(ours)} | {fmt(ref)} | {fmt(ratio)} | {'-' if ok is None else ('yes' if ok else 'no')} |")
+    return lines
+
+
+# ------------------------------------------------------------------ figures
+def _load(out: Path, case: str, meth: str) -> np.ndarray | None:
+    path = out / "outputs" / case / f"{meth}.npy"
+    return np.load(path).astype(np.float64) if path.is_file() else None
+
+
+def _ok_methods(results: dict[str, Any], case: str) -> list[str]:
+    runs = results["runs"].get(case, {})
+    return method_order([mm for mm, r in runs.items() if r.get("status") == "ok"])
+
+
+def density_boxplot(results: dict[str, Any], out: Path, case: str, path: Path) -> Path | None:
+    import matplotlib.pyplot as plt
+
+    n = results["cases"][case]["n"]
+    names, data = [], []
+    for meth in _ok_methods(results, case):
+        pts = _load(out, case, meth)
+        if pts is not None and len(pts) > DENSITY_K:
+            names.append(meth)
+            data.append(m.knn_density(m.random_subset(pts, n, 0), DENSITY_K))
+    if not data:
+        return None
+    fig, ax = plt.subplots(figsize=(1.1 * len(data) + 2, 3.2), dpi=90)
+    ax.boxplot(data, showfliers=False)
+    ax.set_xticks(range(1, len(names) + 1), names, rotation=20)
+    ax.set_yscale("log")
+    ax.set_ylabel(f"k / max kNN^3 (k={DENSITY_K})")
+    ax.set_title(f"{case}: density at the input's size (smaller box = more uniform)")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def normal_error_bars(results: dict[str, Any], case: str, path: Path) -> Path | None:
+    import matplotlib.pyplot as plt
+
+    names = [mm for mm in _ok_methods(results, case) if _get(results, case, mm, "nerr_in_out") is not None]
+    if not names:
+        return None
+    a = [_get(results, case, mm, "nerr_in_out") for mm in names]
+    b = [_get(results, case, mm, "nerr_out") for mm in names]
+    x = np.arange(len(names))
+    fig, ax = plt.subplots(figsize=(1.1 * len(names) + 2, 3.2), dpi=90)
+    ax.bar(x - 0.2, a, 0.4, label="input + output")
+    ax.bar(x + 0.2, b, 0.4, label="output alone")
+    ax.set_xticks(x, names, rotation=20)
+    ax.set_ylabel("median PCA normal error (deg)")
+    ax.set_title(f"{case}: normals at input points near sharp edges")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def _colours(results: dict[str, Any], out: Path, case: str, meth: str, pts: np.ndarray, idx: np.ndarray,
+             by_distance: bool):
+    """Distance to the true surface (noise shows), or log density (sparse regions show)."""
+    rec = results["cases"][case]
+    if by_distance:
+        dist = np.load(out / "outputs" / case / f"{meth}.dist.npy")
+        limit = OUTLIER_SIGMAS * rec["noise_sigma"] if rec["noise_sigma"] > 0 else OUTLIER_FLOOR
+        return dist[idx], 0.0, limit, "viridis", "distance to the true surface (yellow = 3 sigma or more)"
+    dens = np.log10(m.knn_density(pts[idx], DENSITY_K))
+    return dens, None, None, "coolwarm_r", "log density (red = sparse)"
+
+
+def render(results: dict[str, Any], out: Path, case: str, path: Path, per_panel: int = 4000) -> Path | None:
+    """Scatter views of input and every output in the input's two widest
+    principal planes (a plan view and an edge-on view).
+
+    Axes and colour scales are shared by all panels (set from the input, its
+    0.5-99.5% range so outliers do not shrink the picture) and every panel
+    shows the same number of random points, so panels compare directly.
+    """
+    import matplotlib.pyplot as plt
+
+    clouds = {mm: _load(out, case, mm) for mm in _ok_methods(results, case)}
+    clouds = {k: v for k, v in clouds.items() if v is not None and len(v) > DENSITY_K}
+    if "input" not in clouds:
+        return None
+    ref = clouds["input"]
+    centre = np.median(ref, axis=0)
+    _, _, vt = np.linalg.svd(ref - centre, full_matrices=False)
+    views = [(vt[0], vt[1]), (vt[0], vt[2])]
+    rng = np.random.default_rng(1)
+    picks = {k: np.sort(rng.choice(len(v), min(per_panel, len(v)), replace=False)) for k, v in clouds.items()}
+    by_distance = results["cases"][case]["kind"] in ("sharp", "denoise") and all(
+        (out / "outputs" / case / f"{mm}.dist.npy").is_file() for mm in clouds)
+    ref_c, lo, hi, cmap, label = _colours(results, out, case, "input", ref, picks["input"], by_distance)
+    if lo is None:
+        lo, hi = np.percentile(ref_c, [2, 98])
+    fig, axes = plt.subplots(2, len(clouds), figsize=(2.1 * len(clouds), 4.0), dpi=72, squeeze=False)
+    for j, (meth, pts) in enumerate(clouds.items()):
+        sub = pts[picks[meth]] - centre
+        colour = _colours(results, out, case, meth, pts, picks[meth], by_distance)[0]
+        for i, (u, v) in enumerate(views):
+            ax = axes[i, j]
+            ax.scatter(sub @ u, sub @ v, s=0.6, c=colour, cmap=cmap, vmin=lo, vmax=hi, linewidths=0)
+            ax.set_xlim(*np.percentile((ref - centre) @ u, [0.5, 99.5]) * 1.08)
+            ax.set_ylim(*np.percentile((ref - centre) @ v, [0.5, 99.5]) * 1.08)
+            ax.set_aspect("equal")
+            ax.set_xticks([]), ax.set_yticks([])
+            if i == 0:
+                ax.set_title(meth, fontsize=9)
+    fig.suptitle(f"{case}: {per_panel} random points per panel; colour = {label}", fontsize=9)
+    fig.tight_layout()
+    save_small(fig, path)
+    plt.close(fig)
+    return path
+
+
+#: Figures are committed: each PNG stays below this many bytes.
+MAX_PNG_BYTES = 290_000
+
+
+def save_small(fig, path: Path) -> None:
+    """Save at the highest of a few resolutions that keeps the file under MAX_PNG_BYTES."""
+    for dpi in (72, 64, 56, 48):
+        fig.savefig(path, dpi=dpi)
+        if path.stat().st_size <= MAX_PNG_BYTES:
+            return
+
+
+def figures(results: dict[str, Any], out: Path, folder: Path) -> dict[str, list[Path]]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    folder.mkdir(parents=True, exist_ok=True)
+    made: dict[str, list[Path]] = {}
+    for case, rec in results["cases"].items():
+        if case not in results["runs"]:
+            continue
+        figs = [render(results, out, case, folder / f"{case}-views.png")]
+        if rec["kind"] in ("sparse", "real", "sharp"):
+            figs.append(density_boxplot(results, out, case, folder / f"{case}-density.png"))
+        if rec["kind"] in ("sharp", "denoise"):
+            figs.append(normal_error_bars(results, case, folder / f"{case}-normals.png"))
+        made[case] = [f for f in figs if f is not None]
+    return made
+
+
+# ------------------------------------------------------------------ markdown
+def markdown(results: dict[str, Any], figs: dict[str, list[Path]], fig_prefix: str, command: str) -> str:
+    made_by = results.get("commands") or ["(not recorded)"]
+    lines = ["# Quality benchmark report", "",
+             "Rows made by " + "; ".join(f"`{c}`" for c in made_by) + f"; this page written by `{command}`.",
+             "Definitions of every measure: [README.md](README.md) in `benchmarks/quality/`.",
+             "Distances are fractions of the bounding-box diagonal.", ""]
+    lines += run_summary(results)
+    lines += ["", "## The issue's criteria", ""] + criteria(results)
+    for kind in KIND_ORDER:
+        table = kind_table(results, kind)
+        if not table:
+            continue
+        lines += ["", f"## {KIND_TITLES[kind]}", ""]
+        for case, rec in results["cases"].items():
+            if rec["kind"] == kind and case in results["runs"]:
+                lines.append(f"- `{case}`: {rec['description']}; {rec['n']} input points, target {rec['target_points']}")
+        lines += [""] + table + [""]
+        for case, rec in results["cases"].items():
+            if rec["kind"] == kind:
+                lines += [f"![{p.stem}]({fig_prefix}{p.name})" for p in figs.get(case, [])]
+    if results.get("skipped_cases"):
+        lines += ["", "## Skipped cases", ""] + [f"- `{c}`: {r}" for c, r in results["skipped_cases"].items()]
+    lines += ["", "## Engine runs", ""] + engine_runs(results)
+    if CLOSING_NOTE.is_file():
+        lines += ["", "## Closing note", "", CLOSING_NOTE.read_text().strip()]
+    return "\n".join(lines) + "\n"
+
+
+def run_summary(results: dict[str, Any]) -> list[str]:
+    rows = [r for runs in results["runs"].values() for r in runs.values() if "env" in r]
+    if not rows:
+        return []
+    env = rows[-1]["env"]
+    budgets = sorted({r["settings"]["budget"] for r in rows})
+    whens = sorted(r["when"] for r in rows)
+    return [f"Rows made {whens[0]} .. {whens[-1]}; engine budget(s) {', '.join(fmt(b) for b in budgets)} s;",
+            f"{env['cpus']} CPUs, {env['machine']}; python {env['python']}, numpy {env['numpy']},",
+            f"scipy {env['scipy']}, trimesh {env['trimesh']}, torch {env['torch']}, cgal {env['cgal']}."]
+
+
+def engine_runs(results: dict[str, Any]) -> list[str]:
+    lines = ["| case | method | stop reason | iterations | train s | total s | budget s | overrides |",
+             "|---|---|---|---|---|---|---|---|"]
+    found = False
+    for case, runs in results["runs"].items():
+        for meth, r in runs.items():
+            info = r.get("info") or {}
+            if r.get("status") == "ok" and "iterations" in info:
+                found = True
+                lines.append(f"| {case} | {meth} | {info['stop_reason']} | {info['iterations']} | "
+                             f"{fmt(info['train_seconds'])} | {fmt(r['seconds'])} | {fmt(r['settings']['budget'])} | "
+                             f"{info.get('overrides') or '-'} |")
+    return lines if found else ["No engine run in these results."]
+
+
+def write_report(results: dict[str, Any], out: Path, command: str, publish: Path | None = None) -> Path:
+    """``<out>/REPORT.md`` + ``<out>/figures``; with ``publish``, the same into that folder."""
+    figs = figures(results, out, out / "figures")
+    path = out / "REPORT.md"
+    path.write_text(markdown(results, figs, "figures/", command))
+    if publish is not None:
+        dest = publish / "figures"
+        dest.mkdir(parents=True, exist_ok=True)
+        for paths in figs.values():
+            for p in paths:
+                shutil.copyfile(p, dest / p.name)
+        (publish / "REPORT.md").write_text(markdown(results, figs, "figures/", command))
+    return path

@@ -1,0 +1,170 @@
+"""Status polls and event streams against a live stack while jobs train.
+
+    python -m benchmarks.reliability.load --seconds 30            # the figures in docs/reliability.md
+    python -m benchmarks.reliability.load --seconds 5 --pollers 4 # what CI runs
+
+Starts Redis (AOF), ``--workers`` rq workers and the API (uvicorn, its own
+process) on loopback, submits ``--jobs`` jobs that train for the whole run,
+then for ``--seconds``:
+
+* ``--pollers`` clients each GET ``/v1/jobs/{id}`` in a closed loop (the next
+  request as soon as the last answered), over all jobs in turn;
+* ``--streams`` clients each hold a training job's ``/v1/jobs/{id}/events``
+  open and read it, reconnecting with ``Last-Event-ID`` every ``--hold``
+  seconds as a browser would.
+
+Prints one JSON object: requests/s, p50/p99 latency and errors of the polls;
+streams opened, events read, time to first event and errors of the streams;
+and the training iterations the jobs made meanwhile (the load must not stall
+them). Everything shares this machine's cores, so the figures are a floor.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import httpx
+
+KEY = {"X-API-Key": "test-key"}
+
+
+def _percentile(values: list[float], q: float) -> float | None:
+    if not values:
+        return None
+    ordered = sorted(values)
+    return round(1000 * ordered[min(len(ordered) - 1, int(q * len(ordered)))], 2)
+
+
+async def _poller(base: str, ids: list[str], until: float, out: dict) -> None:
+    async with httpx.AsyncClient(base_url=base, headers=KEY, timeout=30) as client:
+        n = 0
+        while time.monotonic() < until:
+            job_id = ids[n % len(ids)]
+            n += 1
+            started = time.perf_counter()
+            try:
+                r = await client.get(f"/v1/jobs/{job_id}")
+                ok = r.status_code == 200 and r.json()["id"] == job_id
+            except (httpx.HTTPError, ValueError) as exc:
+                ok = False
+                out["error_kinds"].append(type(exc).__name__)
+            out["latencies"].append(time.perf_counter() - started)
+            if not ok:
+                out["errors"] += 1
+
+
+async def _stream(base: str, ids: list[str], until: float, out: dict, n: int, hold: float) -> None:
+    async with httpx.AsyncClient(base_url=base, headers=KEY, timeout=httpx.Timeout(30, read=30)) as client:
+        last_id: dict[str, str] = {}
+        while time.monotonic() < until:
+            job_id = ids[n % len(ids)]
+            n += 1
+            headers = {"Last-Event-ID": last_id[job_id]} if job_id in last_id else {}
+            started = time.perf_counter()
+            first = True
+            try:
+                # held for ``hold`` seconds, then dropped: a tab closing, or a browser reconnecting
+                async with asyncio.timeout(max(0.1, min(until, time.monotonic() + hold) - time.monotonic())):
+                    async with client.stream("GET", f"/v1/jobs/{job_id}/events", headers=headers) as r:
+                        if r.status_code != 200:
+                            out["errors"] += 1
+                            continue
+                        out["opened"] += 1
+                        async for line in r.aiter_lines():
+                            if line.startswith("id:"):
+                                last_id[job_id] = line[3:].strip()
+                            if line.startswith("event:"):
+                                out["events"] += 1
+                                if first:
+                                    out["first_event"].append(time.perf_counter() - started)
+                                    first = False
+                                if line.endswith("end"):
+                                    break
+            except TimeoutError:
+                continue
+            except httpx.HTTPError as exc:
+                out["errors"] += 1
+                out["error_kinds"].append(type(exc).__name__)
+
+
+async def _drive(base: str, ids: list[str], running: list[str], seconds: float, pollers: int, streams: int,
+                 hold: float) -> dict:
+    until = time.monotonic() + seconds
+    polls = {"latencies": [], "errors": 0, "error_kinds": []}
+    events = {"opened": 0, "events": 0, "first_event": [], "errors": 0, "error_kinds": []}
+    started = time.monotonic()
+    await asyncio.gather(
+        *(_poller(base, ids, until, polls) for _ in range(pollers)),
+        *(_stream(base, running, until, events, i, hold) for i in range(streams)),
+    )
+    elapsed = time.monotonic() - started
+    return {
+        "polls": {
+            "clients": pollers,
+            "requests": len(polls["latencies"]),
+            "requests_per_s": round(len(polls["latencies"]) / elapsed, 1),
+            "p50_ms": _percentile(polls["latencies"], 0.50),
+            "p99_ms": _percentile(polls["latencies"], 0.99),
+            "errors": polls["errors"],
+            "error_kinds": sorted(set(polls["error_kinds"])),
+        },
+        "streams": {
+            "clients": streams,
+            "opened": events["opened"],
+            "events": events["events"],
+            "first_event_p50_ms": _percentile(events["first_event"], 0.50),
+            "first_event_p99_ms": _percentile(events["first_event"], 0.99),
+            "errors": events["errors"],
+            "error_kinds": sorted(set(events["error_kinds"])),
+        },
+    }
+
+
+def run(seconds: float, pollers: int, streams: int, workers: int, jobs: int, hold: float) -> dict:
+    from benchmarks.reliability.stack import Stack
+    from tests.conftest import TINY_JOB, wait_until, write_cube
+
+    job = {**TINY_JOB, "max_iterations": "1000000", "min_iterations": "1000000",
+           "time_budget": str(int(seconds + 30))}
+    with tempfile.TemporaryDirectory(prefix="load-") as tmp, Stack(Path(tmp), workers=workers, api=True) as stack:
+        scan = write_cube(Path(tmp) / "cube.ply").read_bytes()
+        with stack.api.client() as c:
+            ids = [c.post("/v1/jobs", files={"file": ("cube.ply", scan)}, data=job).json()["id"] for _ in range(jobs)]
+            for job_id in ids[:workers]:
+                wait_until(lambda: c.get(f"/v1/jobs/{job_id}").json()["state"] == "training", 120,
+                           what="a job per worker to train")
+            before = _iteration(c, ids[0])
+            report = asyncio.run(_drive(stack.api.url, ids, ids[:workers], seconds, pollers, streams, hold))
+            report["training_iterations_during_load"] = _iteration(c, ids[0]) - before
+            for job_id in ids:
+                c.post(f"/v1/jobs/{job_id}/cancel")
+    report.update(seconds=seconds, workers=workers, jobs=jobs, cpus=os.cpu_count())
+    return report
+
+
+def _iteration(client: httpx.Client, job_id: str) -> int:
+    return int((client.get(f"/v1/jobs/{job_id}").json().get("progress") or {}).get("iteration") or 0)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--seconds", type=float, default=30)
+    parser.add_argument("--pollers", type=int, default=8, help="closed-loop status pollers")
+    parser.add_argument("--streams", type=int, default=4, help="event-stream readers")
+    parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument("--jobs", type=int, default=3, help="jobs submitted (one trains per worker)")
+    parser.add_argument("--hold", type=float, default=5.0, help="seconds a stream is held before reconnecting")
+    args = parser.parse_args(argv)
+    report = run(args.seconds, args.pollers, args.streams, args.workers, args.jobs, args.hold)
+    print(json.dumps(report, indent=2))
+    return 1 if report["polls"]["errors"] or report["streams"]["errors"] else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
