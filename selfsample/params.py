@@ -102,6 +102,9 @@ class JobParams(BaseModel):
         8, ge=1, le=1000, description="evaluations without improvement before stopping"
     )
     include_input: bool = Field(False, description="append the input points to the output")
+    remove_strays: bool = Field(
+        True, description="drop synthesised points with no input support (see selfsample.strays)"
+    )
     seed: int = Field(0, ge=0, le=2**32 - 1, description="random seed; same seed, same result")
     device: DeviceName = Field("auto", description="auto (cuda when present), cpu or cuda")
     label: str | None = Field(None, max_length=200, description="free text shown in job lists")

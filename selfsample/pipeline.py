@@ -21,6 +21,7 @@ from selfsample.io import PointCloud
 from selfsample.labels import density, estimate_normals, label_points
 from selfsample.params import JobParams, Mode, default_output_points, default_subset_size, default_target_size
 from selfsample.sampling import SubsetSampler
+from selfsample.strays import keep_supported
 from selfsample.synthesis import synthesise
 from selfsample.train import TrainConfig, Trainer, pick_device
 
@@ -29,6 +30,7 @@ from selfsample.train import TrainConfig, Trainer, pick_device
 # subsets (the paper's advice for low-resolution inputs).
 MIN_POSITIVES = 64
 NORMAL_K = 16
+STRAY_MARGIN = 0.03         # synthesise this much more, so strays can go
 SPARSE_MAX_P_TARGET = 0.9   # the candle demo's p_T: never ask for more
 
 
@@ -146,13 +148,16 @@ def consolidate(
     rng = np.random.default_rng(p.seed + 2)
     sources = SubsetSampler(labels if balanced else None, subset_size, p.p_target, p.p_source, rng,
                             n_points=n, target_size=target_size)
+    n_make = int(np.ceil(n_new * (1 + STRAY_MARGIN))) if p.remove_strays else n_new
     parts = [] if n_new == 0 else [
         synthesise(
-            outcome.model, unit, n_new, sources, device,
+            outcome.model, unit, n_make, sources, device,
             autocast=trainer.use_autocast,
             on_chunk=lambda done, total: emit(_synth_event(outcome, done, total)),
         )
     ]
+    if parts and p.remove_strays:
+        parts = [keep_supported(parts[0], unit, n_new, rng)]
     # The input joins in its own coordinates, so included points are exact.
     parts = [frame.from_unit(part) for part in parts]
     if p.include_input:
