@@ -10,10 +10,12 @@ traceback (the log has it).
 from __future__ import annotations
 
 import logging
+import re
 from contextlib import asynccontextmanager
 from typing import AsyncIterator
 
 from fastapi import FastAPI, Request
+from fastapi.middleware.cors import CORSMiddleware
 from fastapi.responses import JSONResponse
 from redis import Redis
 from redis.asyncio import Redis as AsyncRedis
@@ -24,11 +26,12 @@ import selfsample
 from worker import queue as jobqueue
 from worker.records import JobRecords
 from worker.settings import Settings, get_settings
-from worker.storage import StorageError, open_storage
+from worker.storage import StorageError, StorageFull, open_storage
 
 from service.context import Services
 from service.metrics import Metrics, MetricsMiddleware
 from service.routes import health, jobs
+from service.uploads import sweep_stale_uploads
 
 log = logging.getLogger("selfsample.service")
 
@@ -59,6 +62,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         if not settings.auth_enabled:
             log.warning("API keys are OFF: anyone who can reach this port can submit and delete jobs")
+        removed = sweep_stale_uploads(svc.staging_dir)
+        if removed:
+            log.warning("removed %d half-received upload(s) left by an API process that died", removed)
         yield
         await svc.aredis.aclose()
         svc.redis.close()
@@ -72,15 +78,32 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.settings = settings
     app.state.services = svc
     app.add_middleware(MetricsMiddleware, metrics=svc.metrics)
+    _allow_origins(app, settings.cors_origins)
     app.include_router(health.router)
     app.include_router(jobs.router)
     app.add_exception_handler(RedisConnectionError, _redis_down)
     app.add_exception_handler(RedisTimeoutError, _redis_down)
     app.add_exception_handler(StorageError, _storage_failed)
+    app.add_exception_handler(StorageFull, _storage_full)
     _handle_s3_errors(app)
+    app.add_exception_handler(405, _method_not_allowed)
     app.add_exception_handler(Exception, _unexpected)
     _mount_dashboard(app)
     return app
+
+
+def _allow_origins(app: FastAPI, origins: list[str]) -> None:
+    """CORS only for the origins the settings name: by default a page on another site
+    cannot read this API's answers, even with a user's key."""
+    if not origins:
+        return
+    app.add_middleware(
+        CORSMiddleware,
+        allow_origins=origins,
+        allow_methods=["GET", "POST", "DELETE"],
+        allow_headers=["X-API-Key", "Idempotency-Key", "Last-Event-ID", "Content-Type"],
+        expose_headers=["Location", "Retry-After", "Idempotent-Replayed"],
+    )
 
 
 def _services(settings: Settings) -> Services:
@@ -135,6 +158,23 @@ async def _redis_down(request: Request, exc: Exception) -> JSONResponse:
 async def _storage_failed(request: Request, exc: Exception) -> JSONResponse:
     log.error("storage failed: %s", exc)
     return JSONResponse({"detail": f"the file storage failed: {exc}"}, 503)
+
+
+async def _storage_full(request: Request, exc: Exception) -> JSONResponse:
+    log.error("storage full: %s", exc)
+    return JSONResponse({"detail": f"{exc}; nothing was queued, try again later"}, 507)
+
+
+async def _method_not_allowed(request: Request, exc: Exception) -> JSONResponse:
+    """405 whose Allow header lists every method of the path, from the OpenAPI paths:
+    Starlette names only the methods of the first route that matched the path."""
+    allowed: set[str] = set()
+    for template, operations in request.app.openapi()["paths"].items():
+        pattern = re.sub(r"\\\{[^}]+\\\}", "[^/]+", re.escape(template))
+        if re.fullmatch(pattern, request.url.path):
+            allowed |= {m.upper() for m in operations}
+    headers = {"Allow": ", ".join(sorted(allowed))} if allowed else getattr(exc, "headers", None)
+    return JSONResponse({"detail": "Method Not Allowed"}, 405, headers=headers)
 
 
 async def _unexpected(request: Request, exc: Exception) -> JSONResponse:

@@ -16,7 +16,9 @@ from __future__ import annotations
 
 import hashlib
 import os
+import re
 import tempfile
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, AsyncIterator
@@ -30,6 +32,7 @@ from selfsample.io import PointCloud, ScanError, read_scan, scan_format
 from selfsample.params import JobParams
 
 from worker.settings import Settings
+from worker.storage import DISK_FULL_ERRNOS
 
 FILE_FIELD = "file"
 FORMAT_FIELD = "format"
@@ -37,6 +40,8 @@ MAX_FIELDS = 64
 MAX_FIELD_BYTES = 8 * 1024
 FORM_OVERHEAD = 64 * 1024
 """Bytes allowed on top of the file limit for the parameters and multipart framing."""
+STALE_UPLOAD_SECONDS = 3600
+"""A staging file untouched this long belongs to an upload that can no longer finish."""
 DRAIN_LIMIT = 32 * 1024 * 1024
 """Past the limit, read and drop at most this much more, so the client can read the 413."""
 
@@ -44,8 +49,8 @@ DRAIN_LIMIT = 32 * 1024 * 1024
 class UploadRejected(HTTPException):
     """An upload refused with a status and a reason for the person who sent it."""
 
-    def __init__(self, status_code: int, detail: Any, reason: str) -> None:
-        super().__init__(status_code=status_code, detail=detail)
+    def __init__(self, status_code: int, detail: Any, reason: str, headers: dict[str, str] | None = None) -> None:
+        super().__init__(status_code=status_code, detail=detail, headers=headers)
         self.reason = reason
 
 
@@ -140,7 +145,7 @@ class _FormSink:
             if self.has_file:
                 raise UploadRejected(422, "send exactly one scan per job", "field")
             self.has_file = True
-            self.filename = os.path.basename(options[b"filename"].decode(self.charset, "replace"))
+            self.filename = client_file_name(options[b"filename"].decode(self.charset, "replace"))
         elif len(self.fields) >= MAX_FIELDS:
             raise UploadRejected(422, f"too many form fields (at most {MAX_FIELDS})", "field")
 
@@ -162,6 +167,19 @@ class _FormSink:
             self.fields[self._name] = self._data.decode(self.charset, "replace")
 
 
+MAX_NAME_CHARS = 255
+
+
+def client_file_name(raw: str) -> str:
+    """The station's file name as data to show: its last path component (``/`` or ``\\``,
+    since Windows clients send ``C:\\scans\\a.ply``), without control characters
+    (a CR/LF or NUL would end up in logs and headers), at most 255 characters.
+    It is never used as a path: the scan is stored as ``jobs/<id>/input.<fmt>``."""
+    name = re.split(r"[/\\]", raw)[-1]
+    name = "".join(c for c in name if c.isprintable()).strip()
+    return name[-MAX_NAME_CHARS:]
+
+
 async def receive_upload(request: Request, settings: Settings, staging_dir: Path) -> StagedUpload:
     """Stream a multipart upload into a staging file; raises UploadRejected."""
     content_type = request.headers.get("content-type", "")
@@ -175,13 +193,19 @@ async def receive_upload(request: Request, settings: Settings, staging_dir: Path
     if declared is not None and declared.isdigit() and int(declared) > limit:
         raise UploadRejected(413, _too_large(settings), "too_large")
     charset = options.get(b"charset", b"utf-8").decode("latin-1")
-    staging_dir.mkdir(parents=True, exist_ok=True)
-    fd, name = tempfile.mkstemp(dir=staging_dir, prefix="upload-", suffix=".part")
+    try:
+        staging_dir.mkdir(parents=True, exist_ok=True)
+        fd, name = tempfile.mkstemp(dir=staging_dir, prefix="upload-", suffix=".part")
+    except OSError as exc:
+        raise _write_failed(exc) from None
     staged = StagedUpload(path=Path(name))
     try:
-        with os.fdopen(fd, "wb") as out:
-            sink = _FormSink(out, charset)
-            await _parse(request.stream(), options[b"boundary"], sink, out, limit, settings)
+        try:
+            with os.fdopen(fd, "wb") as out:
+                sink = _FormSink(out, charset)
+                await _parse(request.stream(), options[b"boundary"], sink, out, limit, settings)
+        except OSError as exc:  # the final flush on close
+            raise _write_failed(exc) from None
         if sink.file_bytes > settings.max_upload_bytes:
             raise UploadRejected(413, _too_large(settings), "too_large")
         if not sink.has_file:
@@ -216,7 +240,11 @@ async def _parse(
         if sink.pending:
             data = b"".join(sink.pending)
             sink.pending.clear()
-            await anyio.to_thread.run_sync(out.write, data)
+            try:
+                await anyio.to_thread.run_sync(out.write, data)
+            except OSError as exc:
+                await _drain(stream, DRAIN_LIMIT)
+                raise _write_failed(exc) from None
     try:
         parser.finalize()
     except Exception as exc:
@@ -232,6 +260,34 @@ async def _drain(stream: AsyncIterator[bytes], budget: int) -> None:
                 return
     except Exception:
         return
+
+
+def sweep_stale_uploads(staging_dir: Path, older_than: float = STALE_UPLOAD_SECONDS) -> int:
+    """Remove staging files an API process left when it was killed mid-upload.
+
+    A live upload rewrites its file as bytes arrive, so only files untouched
+    for ``older_than`` seconds go: another API process on the same disk may
+    be receiving one right now. Returns how many were removed.
+    """
+    cutoff = time.time() - older_than
+    removed = 0
+    for path in staging_dir.glob("upload-*.part") if staging_dir.is_dir() else []:
+        try:
+            if path.stat().st_mtime < cutoff:
+                path.unlink()
+                removed += 1
+        except FileNotFoundError:
+            continue
+    return removed
+
+
+def _write_failed(exc: OSError) -> Exception:
+    """A full staging disk is the server's state, not the client's fault: 507, and say so."""
+    if exc.errno in DISK_FULL_ERRNOS:
+        return UploadRejected(
+            507, "the server's disk is full, so it cannot receive this upload; nothing was queued, "
+            "try again later", "disk_full")
+    return exc
 
 
 def _too_large(settings: Settings) -> str:

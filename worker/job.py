@@ -37,7 +37,7 @@ from worker.keys import CHECKPOINT, PREVIEW_POINTS, job_key
 from worker.progress import JobReporter, progress_dict
 from worker.records import ACTIVE_STATES, JobRecord, JobRecords, JobState
 from worker.settings import Settings, get_settings
-from worker.storage import Storage, open_storage
+from worker.storage import Storage, StorageFull, open_storage
 
 log = logging.getLogger(__name__)
 
@@ -233,6 +233,8 @@ def describe_failure(exc: Exception, settings: Settings) -> str:
         return "the worker ran out of memory; try fewer output points or a smaller subset_size"
     if isinstance(exc, FileNotFoundError):
         return "the job's input file is missing from storage"
+    if isinstance(exc, StorageFull):
+        return f"{exc}, so the results could not be saved; free space, then submit the job again"
     return f"internal error while running the job ({type(exc).__name__}: {exc})"
 
 

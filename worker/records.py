@@ -71,6 +71,7 @@ class JobRecord(BaseModel):
     worker: str | None = None
     resumed_from: int | None = None
     fingerprint: str | None = None
+    owner: str | None = Field(None, description="the submitting API key's id (see service.auth.key_id)")
     log: list[dict[str, Any]] = Field(default_factory=list)
     seq: int = 0
 
@@ -95,6 +96,35 @@ return seq
 """
 
 
+# Admit one more active job for an owner if it has fewer than ARGV[1]. The set's
+# members are its job ids scored by admission time; finished or deleted jobs
+# are dropped as they are met (nothing else has to keep the set in step), and
+# a member without a record yet is a submission still being created, counted
+# for ARGV[4] seconds. KEYS: the owner's set. ARGV: limit, job id, record key
+# prefix, creation grace.
+_RESERVE_SLOT = """
+local now = tonumber(redis.call('TIME')[1])
+local active = 0
+local members = redis.call('ZRANGE', KEYS[1], 0, -1, 'WITHSCORES')
+for i = 1, #members, 2 do
+  local id, since = members[i], tonumber(members[i + 1])
+  local state = redis.call('HGET', ARGV[3] .. id, 'state')
+  local finished = state == '"succeeded"' or state == '"failed"' or state == '"canceled"'
+  if finished or (not state and now - since > tonumber(ARGV[4])) then
+    redis.call('ZREM', KEYS[1], id)
+  else
+    active = active + 1
+  end
+end
+if active >= tonumber(ARGV[1]) then return 0 end
+redis.call('ZADD', KEYS[1], now, ARGV[2])
+return 1
+"""
+
+SLOT_CREATION_GRACE = 300
+"""Seconds an admitted job may take to get its record before its slot is given back."""
+
+
 def _encode(fields: dict[str, Any]) -> dict[str, str]:
     return {k: json.dumps(v) for k, v in fields.items()}
 
@@ -106,6 +136,7 @@ class JobRecords:
         self.conn = conn
         self.prefix = prefix
         self._update_existing = conn.register_script(_UPDATE_EXISTING)
+        self._reserve_slot = conn.register_script(_RESERVE_SLOT)
 
     # -- keys ---------------------------------------------------------------
 
@@ -133,6 +164,7 @@ class JobRecords:
         input: dict[str, Any],
         label: str | None = None,
         fingerprint: str | None = None,
+        owner: str | None = None,
     ) -> JobRecord:
         now = time.time()
         record = JobRecord(
@@ -144,6 +176,7 @@ class JobRecords:
             params=params,
             input=input,
             fingerprint=fingerprint,
+            owner=owner,
             log=[{"at": now, "state": "queued", "message": "submitted"}],
         )
         with self.conn.pipeline() as pipe:
@@ -275,12 +308,30 @@ class JobRecords:
         )
 
     def delete(self, job_id: str) -> None:
+        owner = self.conn.hget(self.key(job_id), "owner")
         with self.conn.pipeline() as pipe:
+            if owner is not None and json.loads(owner) is not None:
+                pipe.zrem(self._slots_key(json.loads(owner)), job_id)
             pipe.delete(self.key(job_id), self.events_key(job_id))
             pipe.zrem(self.index_key, job_id)
             for state in JobState:
                 pipe.zrem(self.state_key(state), job_id)
             pipe.execute()
+
+    # -- per-owner limits ---------------------------------------------------
+
+    def _slots_key(self, owner: str) -> str:
+        return f"{self.prefix}:active:{owner}"
+
+    def reserve_slot(self, owner: str, job_id: str, limit: int) -> bool:
+        """Count ``job_id`` against ``owner``'s active jobs if fewer than ``limit`` are
+        queued or running (atomic, so concurrent uploads cannot overshoot)."""
+        args = [limit, job_id, f"{self.prefix}:job:", SLOT_CREATION_GRACE]
+        return bool(self._reserve_slot(keys=[self._slots_key(owner)], args=args))
+
+    def release_slot(self, owner: str, job_id: str) -> None:
+        """Give back a slot whose job was never created."""
+        self.conn.zrem(self._slots_key(owner), job_id)
 
     # -- idempotency --------------------------------------------------------
 

@@ -30,6 +30,8 @@ from __future__ import annotations
 
 from typing import Any
 
+from redis.exceptions import ConnectionError as RedisConnectionError
+from redis.exceptions import TimeoutError as RedisTimeoutError
 from rq import defaults
 from rq.job import Job
 from rq.worker import SpawnWorker
@@ -73,6 +75,20 @@ class Worker(SpawnWorker):
         if job.timeout and job.timeout > 0:
             interval = min(job.timeout - working_time, interval)
         return int(max(interval, 1)) + self.abandoned_grace
+
+    def maintain_heartbeats(self, job: Job, execution: Any) -> None:
+        """Skip a heartbeat while Redis is unreachable instead of dying with it.
+
+        RQ lets the ConnectionError escape, which ends the worker parent: one
+        Redis restart would kill every busy worker and leave its queue unserved
+        until something restarts it. The job process rides through the outage
+        on its own (its progress writes and its final record retry), and the
+        next heartbeat, once Redis is back, renews the job's lease.
+        """
+        try:
+            super().maintain_heartbeats(job, execution)
+        except (RedisConnectionError, RedisTimeoutError) as exc:
+            self.log.warning("Worker %s: heartbeat for job %s missed, Redis unreachable (%s)", self.name, job.id, exc)
 
     def handle_work_horse_killed(self, job: Job, retpid: int, ret_val: int, rusage: Any) -> None:
         """The horse died under a live parent (OOM killer, a signal): say so in the record."""

@@ -46,6 +46,14 @@ class Settings(BaseSettings):
     max_upload_bytes: int = Field(512 * 1024 * 1024, ge=1, description="largest accepted upload")
     max_points: int = Field(10_000_000, ge=2, description="most points accepted in an input scan")
     max_output_points: int = Field(20_000_000, ge=1, description="most points a job may ask for")
+    max_active_jobs_per_key: int = Field(
+        32, ge=0, description="queued + running jobs one API key may have at once (0: no limit)"
+    )
+    cors_origins: Annotated[list[str], NoDecode] = Field(
+        default_factory=list,
+        description="browser origins allowed to call the API from other sites, comma separated "
+        "(empty: none; the dashboard is same-origin and needs none)",
+    )
     job_timeout: int = Field(
         12 * 3600, ge=1, description="seconds a job may run before RQ kills it (not RQ's 180 s)"
     )
@@ -81,7 +89,7 @@ class Settings(BaseSettings):
         24 * 3600, ge=1, description="seconds an Idempotency-Key maps to its job"
     )
 
-    @field_validator("api_keys", mode="before")
+    @field_validator("api_keys", "cors_origins", mode="before")
     @classmethod
     def _split_keys(cls, value: object) -> object:
         if isinstance(value, str):

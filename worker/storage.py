@@ -9,6 +9,7 @@ object, then a rename or a single PUT), so a reader never sees half a file.
 
 from __future__ import annotations
 
+import errno
 import os
 import shutil
 import tempfile
@@ -25,6 +26,13 @@ class StorageError(RuntimeError):
     for a key that would escape the store, so callers handle one set of
     exceptions whatever the backend.
     """
+
+
+class StorageFull(StorageError):
+    """The store has no room left (a full disk or an exhausted quota); nothing partial was kept."""
+
+
+DISK_FULL_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT})
 
 
 @runtime_checkable
@@ -108,8 +116,13 @@ class LocalStorage:
 
     def _write(self, key: str, fill) -> None:
         dst = self.path(key)
-        dst.parent.mkdir(parents=True, exist_ok=True)
-        _atomic_write(dst, fill)
+        try:
+            dst.parent.mkdir(parents=True, exist_ok=True)
+            _atomic_write(dst, fill)
+        except OSError as exc:
+            if exc.errno in DISK_FULL_ERRNOS:
+                raise StorageFull(f"the job storage is full ({exc.strerror.lower()})") from exc
+            raise
 
 
 def _atomic_write(dst: Path, fill) -> None:

@@ -37,6 +37,7 @@ def create_job(
     params: JobParams,
     input_info: dict[str, Any],
     fingerprint: str | None = None,
+    owner: str | None = None,
 ) -> JobRecord:
     """Store ``input_path`` (already checked by the caller) and queue a job for it."""
     ext = "ply" if fmt == "ply" else "xyz"
@@ -49,6 +50,7 @@ def create_job(
             input={**input_info, "format": fmt, "key": key, "filename_local": f"input.{ext}"},
             label=params.label,
             fingerprint=fingerprint,
+            owner=owner,
         )
         jobqueue.enqueue(conn, settings, job_id)
     except BaseException:

@@ -65,7 +65,13 @@ def metrics(request: Request) -> Response:
     return Response(services(request).metrics.render(), media_type=CONTENT_TYPE_LATEST)
 
 
-@router.get("/v1/info", response_model=Info, dependencies=[Depends(require_api_key)], tags=["jobs"])
+@router.get(
+    "/v1/info",
+    response_model=Info,
+    dependencies=[Depends(require_api_key)],
+    tags=["jobs"],
+    responses={401: {"description": "missing or invalid API key"}},
+)
 def info(request: Request) -> Info:
     """This server's limits, so a client can check an upload before sending it."""
     s = services(request).settings

@@ -111,6 +111,8 @@ def _retry_after(response: Response, state: JobState) -> None:
         413: {"description": "upload larger than the server's limit"},
         415: {"description": "not a multipart/form-data request"},
         422: {"description": "invalid parameters or unusable scan (the reason is in detail)"},
+        429: {"description": "this API key already has the most active jobs the server allows"},
+        507: {"description": "the server's disk is full; nothing was queued"},
     },
 )
 async def create_job(
@@ -156,7 +158,12 @@ def _submit(
         if existing is not None:
             return _replay(svc, existing, fingerprint), True
     try:
-        record = _create(svc, job_id, checked, fingerprint)
+        _admit(svc, caller, job_id)
+        try:
+            record = _create(svc, job_id, checked, fingerprint, caller)
+        except BaseException:
+            svc.records.release_slot(caller, job_id)
+            raise
     except BaseException:
         if idempotency_key:
             svc.records.release_idempotency_key(caller, idempotency_key, job_id)
@@ -164,6 +171,23 @@ def _submit(
     svc.metrics.jobs_submitted.labels(checked.params.mode.value).inc()
     svc.metrics.upload_bytes.inc(checked.staged.size)
     return job_view(record), False
+
+
+def _admit(svc: Services, caller: str, job_id: str) -> None:
+    """Hold one of the caller's active-job slots for ``job_id``, or refuse with 429.
+
+    One station (or a leaked key) must not fill the queue for everyone: each key
+    may have ``max_active_jobs_per_key`` jobs queued or running at once.
+    """
+    limit = svc.settings.max_active_jobs_per_key
+    if limit and not svc.records.reserve_slot(caller, job_id, limit):
+        raise UploadRejected(
+            429,
+            f"this API key already has {limit} queued or running jobs, the most this server allows; "
+            "submit again when one has finished",
+            "too_many_jobs",
+            headers={"Retry-After": "30"},
+        )
 
 
 def _replay(svc: Services, job_id: str, fingerprint: str) -> JobView:
@@ -179,7 +203,7 @@ def _replay(svc: Services, job_id: str, fingerprint: str) -> JobView:
     return job_view(record)
 
 
-def _create(svc: Services, job_id: str, checked: CheckedUpload, fingerprint: str) -> JobRecord:
+def _create(svc: Services, job_id: str, checked: CheckedUpload, fingerprint: str, owner: str) -> JobRecord:
     return submission.create_job(
         svc.redis,
         svc.records,
@@ -196,6 +220,7 @@ def _create(svc: Services, job_id: str, checked: CheckedUpload, fingerprint: str
             **checked.cloud_summary,
         },
         fingerprint=fingerprint,
+        owner=owner,
     )
 
 
@@ -207,7 +232,7 @@ def list_jobs(
     request: Request,
     state: list[JobState] | None = Query(None, description="only jobs in these states (repeatable)"),
     limit: int = Query(50, ge=1, le=500),
-    offset: int = Query(0, ge=0),
+    offset: int = Query(0, ge=0, le=10**9, description="jobs to skip (Redis ranks are 64-bit)"),
 ) -> JobList:
     """All jobs, newest first, one page at a time."""
     records, total = services(request).records.list(state, offset=offset, limit=limit)

@@ -50,7 +50,12 @@ MAX_PREVIEW_POINTS = PREVIEW_POINTS
 SAMPLE_SEED = 0
 MEDIA_TYPE = "application/octet-stream"
 
-router = APIRouter(prefix="/v1", tags=["jobs"], dependencies=[Depends(require_api_key)])
+router = APIRouter(
+    prefix="/v1",
+    tags=["jobs"],
+    dependencies=[Depends(require_api_key)],
+    responses={401: {"description": "missing or invalid API key"}},
+)
 
 
 @dataclass
@@ -182,6 +187,7 @@ def build_preview(storage: Storage, record: JobRecord, which: str, limit: int) -
         200: {"content": {MEDIA_TYPE: {}}, "description": "packed float32 xyz, float32 displacement, uint8 label"},
         404: {"description": "no such job"},
         409: {"description": "the result is asked for before the job succeeded"},
+        410: {"description": "the job's files are gone from storage"},
     },
     summary="A bounded preview of the input or result cloud for 3D views",
 )
