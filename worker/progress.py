@@ -65,17 +65,23 @@ class JobReporter:
         self._last_sync = float("-inf")
         self._synced_mtime: int | None = None
         self._stop = False
+        self._written: ProgressEvent | None = None
 
     # -- engine callbacks ---------------------------------------------------
 
     def __call__(self, event: ProgressEvent) -> None:
         now = self.clock()
-        self.last_event = event
+        previous, self.last_event = self.last_event, event
         state = STAGE_STATES.get(event.stage)
         if state == JobState.synthesising and self.state != state:
             self.sync_checkpoint(force=True)
         try:
             if state is not None and state != self.state:
+                # Throttling must not swallow a stage's last word: a short
+                # training run could otherwise leave no progress record at all.
+                if previous is not None and previous is not self._written and self.state is not None \
+                        and STAGE_STATES.get(previous.stage) == self.state:
+                    self._write(previous, now)
                 self._enter(state, event)
             elif event.stage == Stage.done or now - self._last_write >= self.settings.progress_interval:
                 self._write(event, now)
@@ -141,6 +147,7 @@ class JobReporter:
         if not self.records.update(self.job_id, progress=progress_dict(event)):
             self._stop = True
         self._last_write = now
+        self._written = event
 
 
 def progress_dict(event: ProgressEvent) -> dict:
