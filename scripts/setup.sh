@@ -22,7 +22,7 @@ if [ "${1:-}" != "--test" ]; then
     exit 0
 fi
 
-"${PIP[@]}" -e ".[test,s3]"
+"${PIP[@]}" -e ".[test,s3,bench]"
 # System packages for the browser tests and the compose check (Debian).
 need=()
 [ -x /usr/bin/chromium ] || need+=(chromium)
