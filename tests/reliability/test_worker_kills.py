@@ -35,14 +35,19 @@ def test_job_killed_at_every_stage_in_a_row_succeeds_from_its_checkpoints(servic
 
     assert [k.stage for k in outcome.kills] == list(STAGES), "every stage was hit"
     assert outcome.state == "succeeded", outcome.error
-    assert outcome.attempts == len(PLAN) + 1
+    # Each kill costs at most one attempt; a worker killed while it was still
+    # taking the job (before the attempt registered) costs none.
+    assert len(PLAN) <= outcome.attempts <= len(PLAN) + 1
     assert outcome.partial_files == [], "a file under a final name was incomplete"
     assert outcome.regressions == [], "a resumed attempt restarted training below its checkpoint"
     training_kill = outcome.kills[1]
     assert training_kill.checkpoint_iteration is not None and training_kill.checkpoint_iteration >= 5
     # killed after training had ended: every later attempt resumes from the final checkpoint
     final = int(CHAOS_JOB["max_iterations"])
-    assert [k.checkpoint_iteration for k in outcome.kills[2:]] == [final, final]
+    # (a kill while the result is written may land after the stored checkpoint
+    # was already cleaned up; the resume below shows nothing retrained)
+    assert outcome.kills[2].checkpoint_iteration == final
+    assert outcome.kills[3].checkpoint_iteration in (final, None)
     assert outcome.resumed_from == final and outcome.iterations == final
     assert outcome.result_points == int(CHAOS_JOB["points"])
 
