@@ -6,6 +6,9 @@ import numpy as np
 import pytest
 import torch
 
+from benchmarks.cube_curve import cube_distance as _cube_distance
+from benchmarks.cube_curve import edge_share as _edge_share
+
 
 def cube_surface(n: int, noise: float = 0.0, seed: int = 0) -> np.ndarray:
     """n points uniformly on the surface of [-1, 1]^3, plus Gaussian noise."""
@@ -17,16 +20,10 @@ def cube_surface(n: int, noise: float = 0.0, seed: int = 0) -> np.ndarray:
     return pts + rng.normal(0.0, noise, pts.shape)
 
 
-def cube_distance(points: np.ndarray) -> np.ndarray:
-    """Exact distance of each point to the surface of [-1, 1]^3."""
-    a = np.abs(points)
-    inside = (a <= 1.0).all(axis=1)
-    return np.where(inside, 1.0 - a.max(axis=1), np.linalg.norm(np.maximum(a - 1.0, 0.0), axis=1))
-
-
-def near_edge_share(points: np.ndarray, tol: float) -> float:
-    """Share of points within ``tol`` of two faces at once: on a cube edge."""
-    return float(((np.abs(np.abs(points) - 1.0) < tol).sum(axis=1) >= 2).mean())
+# One definition of "distance to the cube" and "near an edge" for the tests
+# and for the benchmark that reports the same measures.
+cube_distance = _cube_distance
+near_edge_share = _edge_share
 
 
 @pytest.fixture(autouse=True)
