@@ -5,6 +5,11 @@ and the wall time to stop on ../shared/data/anchor.xyz.
     python -m benchmarks.bench_speed --sizes 2048,4096 --iterations 20
     python -m benchmarks.bench_speed --anchor --budget 300  # time to stop on anchor.xyz
 
+Two engines run side by side in the same invocation: ``before`` (the
+network and precision the engine had before issue 10: fp32, three MLP
+layers per neighbour pair) and ``after`` (what ``selfsample.pipeline``
+configures today). Targets are 4x the source, as the pipeline's default.
+
 Each (device, size) runs in its own subprocess so its peak memory is its
 own: the resident set (ru_maxrss) on CPU, torch's allocator peak on CUDA.
 The figures print as one table, side by side, for one machine at a time.
@@ -14,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import subprocess
 import sys
@@ -24,7 +30,20 @@ REPO = Path(__file__).resolve().parents[1]
 ANCHOR = REPO.parent / "shared" / "data" / "anchor.xyz"
 
 
-def measure(device: str, size: int, iterations: int, batch: int, threads: int | None) -> dict:
+def engine_settings(engine: str, device: str) -> dict:
+    """TrainConfig fields that differ between the two engines."""
+    import torch
+
+    from selfsample import pipeline
+    from selfsample.network import NetworkSpec
+
+    if engine == "before":
+        return {"autocast": device == "cuda", "spec": NetworkSpec().with_pair_layers(3)}
+    cfg = pipeline.train_config(pipeline.JobParams().resolved(), 64, device=torch.device(device))
+    return {"autocast": cfg.autocast, "spec": cfg.spec}
+
+
+def measure(device: str, size: int, iterations: int, batch: int, threads: int | None, engine: str = "after") -> dict:
     """Runs in the child: time ``iterations`` steps after two warm-up steps."""
     import numpy as np
     import torch
@@ -34,12 +53,13 @@ def measure(device: str, size: int, iterations: int, batch: int, threads: int | 
     if threads:
         torch.set_num_threads(threads)
     rng = np.random.default_rng(0)
-    n = 2 * size + 16
+    n = 5 * size + 16
     pts = rng.normal(size=(n, 3))
     pts /= np.linalg.norm(pts, axis=1, keepdims=True)          # a unit sphere
     labels = rng.random(n) < 0.3
     cfg = TrainConfig(subset_size=size, batch_size=batch, lr=1e-3, max_iterations=10**9, min_iterations=0,
-                      time_budget=1e9, eval_interval=10**9, patience=10, p_target=0.85, p_source=0.2, seed=0)
+                      time_budget=1e9, eval_interval=10**9, patience=10, p_target=0.85, p_source=0.2, seed=0,
+                      target_size=4 * size, lr_schedule="constant", **engine_settings(engine, device))
     trainer = Trainer(pts, labels, cfg, torch.device(device))
     for _ in range(2):
         trainer.step()
@@ -54,14 +74,15 @@ def measure(device: str, size: int, iterations: int, batch: int, threads: int | 
     seconds = time.perf_counter() - start
     peak = (torch.cuda.max_memory_allocated() if device == "cuda"
             else resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024)
-    return {"device": device, "subset": size, "batch": batch, "it_per_s": iterations / seconds,
+    return {"engine": engine, "device": device, "subset": size, "batch": batch, "it_per_s": iterations / seconds,
+            "point_it_per_s": batch * size * iterations / seconds,
             "ms_per_it": 1000 * seconds / iterations, "peak_mib": peak / 2**20,
             "threads": torch.get_num_threads()}
 
 
-def run_child(device: str, size: int, iterations: int, batch: int, threads: int | None) -> dict:
+def run_child(device: str, size: int, iterations: int, batch: int, threads: int | None, engine: str) -> dict:
     cmd = [sys.executable, "-m", "benchmarks.bench_speed", "--child", device, str(size),
-           "--iterations", str(iterations), "--batch", str(batch)]
+           "--iterations", str(iterations), "--batch", str(batch), "--engine", engine]
     if threads:
         cmd += ["--threads", str(threads)]
     out = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, check=True)
@@ -93,23 +114,29 @@ def main() -> None:
     ap.add_argument("--iterations", type=int, default=10)
     ap.add_argument("--batch", type=int, default=2)
     ap.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's)")
+    ap.add_argument("--engine", default="after", help=argparse.SUPPRESS)
+    ap.add_argument("--engines", default="before,after", help="which engines to time, side by side")
     ap.add_argument("--anchor", action="store_true", help="also time a full run to stop on anchor.xyz")
     ap.add_argument("--budget", type=float, default=300.0, help="time budget of the anchor run")
     args = ap.parse_args()
     if args.child:
         device, size = args.child
-        print(json.dumps(measure(device, int(size), args.iterations, args.batch, args.threads)))
+        print(json.dumps(measure(device, int(size), args.iterations, args.batch, args.threads, args.engine)))
         return
 
     import torch
 
     devices = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
-    print(f"{'device':6} {'subset':>7} {'batch':>5} {'threads':>7} {'it/s':>8} {'ms/it':>8} {'peak MiB':>9}")
+    print(f"load average {os.getloadavg()[0]:.2f}")
+    print(f"{'engine':6} {'device':6} {'subset':>7} {'batch':>5} {'threads':>7} {'it/s':>8} {'ms/it':>8} "
+          f"{'point-it/s':>10} {'peak MiB':>9}")
     for device in devices:
         for size in (int(s) for s in args.sizes.split(",")):
-            r = run_child(device, size, args.iterations, args.batch, args.threads)
-            print(f"{r['device']:6} {r['subset']:7d} {r['batch']:5d} {r['threads']:7d} "
-                  f"{r['it_per_s']:8.2f} {r['ms_per_it']:8.1f} {r['peak_mib']:9.0f}", flush=True)
+            for engine in args.engines.split(","):
+                r = run_child(device, size, args.iterations, args.batch, args.threads, engine)
+                print(f"{r['engine']:6} {r['device']:6} {r['subset']:7d} {r['batch']:5d} {r['threads']:7d} "
+                      f"{r['it_per_s']:8.2f} {r['ms_per_it']:8.1f} {r['point_it_per_s']:10.0f} "
+                      f"{r['peak_mib']:9.0f}", flush=True)
     if args.anchor:
         for device in devices:
             time_to_stop(args.budget, device)

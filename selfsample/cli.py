@@ -36,9 +36,11 @@ def add_job_options(parser: argparse.ArgumentParser, exclude: frozenset[str] = f
             continue
         names.append(name)
         flag = "--" + name.replace("_", "-")
-        help_text = field.description or ""
-        if field.annotation is bool:
-            group.add_argument(flag, dest=name, action="store_true", default=None, help=help_text)
+        help_text = (field.description or "").replace("%", "%%")   # argparse formats help with %
+        if field.annotation in (bool, bool | None):
+            # Paired flags (--x / --no-x): a boolean that is on by default can be turned off.
+            group.add_argument(flag, dest=name, action=argparse.BooleanOptionalAction, default=None,
+                               help=help_text)
             continue
         default = field.default.value if hasattr(field.default, "value") else field.default
         shown = f" (default: {default})" if default is not None else ""
@@ -119,6 +121,7 @@ def cmd_consolidate(args: argparse.Namespace) -> int:
 
     params = _params_or_fail(args)
     scan_format(args.output)                         # unknown extension: fail before training
+    check_writable(Path(args.output))                # so does a folder that is missing or read-only
     cloud = read_scan(args.input)
     bar, on_event = _progress_bar(params.max_iterations)
     started = time.monotonic()
@@ -150,6 +153,7 @@ def cmd_labels(args: argparse.Namespace) -> int:
     params = _params_or_fail(args)
     if Path(args.output).suffix.lower() != ".ply":
         raise CliError("labels are written as a PLY vertex property: give an output ending in .ply")
+    check_writable(Path(args.output))
     cloud = read_scan(args.input)
     labels = label_cloud(cloud, params)
     write_scan(args.output, cloud.points, cloud.normals, extra={"label": labels.astype(np.uint8)})
@@ -161,6 +165,20 @@ def cmd_labels(args: argparse.Namespace) -> int:
     return 0
 
 
+def check_writable(path: Path) -> None:
+    """Fail before any work when ``path`` cannot be written (a run must not
+    train for its whole budget and then lose the result)."""
+    import os
+
+    folder = path.parent if str(path.parent) else Path(".")
+    if not folder.is_dir():
+        raise CliError(f"cannot write {path}: folder {folder} does not exist")
+    if path.is_dir():
+        raise CliError(f"cannot write {path}: it is a folder")
+    if not os.access(folder, os.W_OK) or (path.exists() and not os.access(path, os.W_OK)):
+        raise CliError(f"cannot write {path}: permission denied")
+
+
 def _params_or_fail(args: argparse.Namespace) -> JobParams:
     try:
         return job_params_from_args(args)
@@ -170,10 +188,17 @@ def _params_or_fail(args: argparse.Namespace) -> JobParams:
 
 # ---- the parser -------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        release = version("selfsample")
+    except PackageNotFoundError:                     # run from a source tree
+        release = "unknown"
     parser = argparse.ArgumentParser(
         prog="selfsample",
         description="Self-sampling point cloud consolidation (Metzer et al., TOG 2021).",
     )
+    parser.add_argument("--version", action="version", version=f"selfsample {release}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     p = sub.add_parser("consolidate", help="train on one scan and write the consolidated cloud")

@@ -25,7 +25,7 @@ Deviations from the reference code, and why:
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import torch
 from torch import nn
@@ -40,7 +40,10 @@ class LevelSpec:
     ratio: float
     k: int
     mlp: tuple[int, ...]
-    pair_layers: int = 3      # MLP layers evaluated per (centre, neighbour) pair
+    # MLP layers evaluated per (centre, neighbour) pair; the rest run per
+    # centre after the max-pool. 2 of 3: 1.4x fewer flops than PointNet++'s
+    # all-pairs MLP, same quality on the learning curves (README, "Figures").
+    pair_layers: int = 2
 
 
 @dataclass(frozen=True)
@@ -64,6 +67,10 @@ class NetworkSpec:
     fp_mlps: tuple[tuple[int, ...], ...] = ((256, 256), (256, 128), (128, 128), (128, 96))
     head: tuple[int, ...] = (64, 32)
     out_scale: float = 1e-3   # std of the last layer's weights: near-zero offsets at start
+
+    def with_pair_layers(self, n: int) -> "NetworkSpec":
+        """The same network with ``n`` MLP layers per (centre, neighbour) pair at every level."""
+        return replace(self, levels=tuple(replace(level, pair_layers=n) for level in self.levels))
 
 
 class SharedMLP(nn.Module):

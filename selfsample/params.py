@@ -35,6 +35,9 @@ class Mode(str, Enum):
 
 
 DeviceName = Literal["auto", "cpu", "cuda"]
+PostFilter = Literal["none", "bilateral"]
+ChamferKind = Literal["squared", "plain"]
+LrSchedule = Literal["constant", "cosine"]
 
 
 class ModeDefaults(BaseModel):
@@ -47,15 +50,27 @@ class ModeDefaults(BaseModel):
     p_source: float
     lr: float
     batch_size: int
+    post_filter: PostFilter = "none"
+    post_filter_passes: int = 1
+    even_density: bool = False
 
 
 MODE_DEFAULTS: dict[Mode, ModeDefaults] = {
+    # Sharp mode leaves the post-filter off: bilateral projection raises the
+    # precision of the output but pulls points off the edges (edge recall
+    # 0.85 -> 0.71 on the benchmark's fandisk); ask for it for cleaner normals.
     Mode.sharp: ModeDefaults(k=40, p_target=0.85, p_source=0.2, lr=2e-3, batch_size=2),
-    Mode.sparse: ModeDefaults(k=10, p_target=0.9, p_source=0.1, lr=1e-3, batch_size=2),
+    Mode.sparse: ModeDefaults(k=10, p_target=0.9, p_source=0.1, lr=1e-3, batch_size=2,
+                              even_density=True),
     # p_target/p_source are unused by the random sampler but kept concrete so
     # a resolved model never carries None.
-    Mode.denoise: ModeDefaults(k=40, p_target=0.5, p_source=0.5, lr=2e-3, batch_size=2),
+    Mode.denoise: ModeDefaults(k=40, p_target=0.5, p_source=0.5, lr=2e-3, batch_size=2,
+                               post_filter="bilateral", post_filter_passes=2),
 }
+
+
+#: The stop criterion's floor unless given (never above max_iterations).
+DEFAULT_MIN_ITERATIONS = 300
 
 
 class JobParams(BaseModel):
@@ -76,8 +91,8 @@ class JobParams(BaseModel):
     max_iterations: int = Field(
         20_000, ge=1, le=10_000_000, description="training iterations at most"
     )
-    min_iterations: int = Field(
-        300, ge=0, description="the stop criterion never fires before this many iterations"
+    min_iterations: int | None = Field(
+        None, ge=0, description="the stop criterion never fires before this many iterations; default: 300, or max_iterations if smaller"
     )
     subset_size: int | None = Field(
         None, ge=64, le=200_000, description="points per source subset; default: 10% of the input within [2048, 2048 on CPU / 8192 on CUDA]"
@@ -101,6 +116,24 @@ class JobParams(BaseModel):
     patience: int = Field(
         8, ge=1, le=1000, description="evaluations without improvement before stopping"
     )
+    chamfer: ChamferKind = Field(
+        "plain", description="plain point distances in the Chamfer loss (robust to noise), or squared (the paper's equation)"
+    )
+    lr_schedule: LrSchedule = Field(
+        "cosine", description="constant, or cosine: decay to near zero as the time budget (or iteration cap) runs out"
+    )
+    remove_outliers: bool = Field(
+        True, description="drop input outliers before labelling and training (see selfsample.outliers)"
+    )
+    post_filter: PostFilter | None = Field(
+        None, description="none, or bilateral: edge-aware bilateral filtering of the output, the paper's last step"
+    )
+    post_filter_passes: int | None = Field(
+        None, ge=1, le=10, description="bilateral passes when post_filter is bilateral"
+    )
+    even_density: bool | None = Field(
+        None, description="synthesise extra points and keep an evenly dense subset (default: on in sparse mode)"
+    )
     include_input: bool = Field(False, description="append the input points to the output")
     remove_strays: bool = Field(
         True, description="drop synthesised points with no input support (see selfsample.strays)"
@@ -114,8 +147,9 @@ class JobParams(BaseModel):
         if self.p_target is not None and self.p_source is not None:
             if self.p_source > self.p_target:
                 raise ValueError("p_source must not exceed p_target (the paper: 0 <= p_S <= p_T <= 1)")
-        if self.min_iterations > self.max_iterations:
-            raise ValueError("min_iterations must not exceed max_iterations")
+        if self.min_iterations is not None and self.min_iterations > self.max_iterations:
+            raise ValueError(
+                f"min_iterations ({self.min_iterations}) must not exceed max_iterations ({self.max_iterations})")
         return self
 
     def resolved(self) -> "JobParams":
@@ -129,6 +163,12 @@ class JobParams(BaseModel):
                 "p_source": self.p_source if self.p_source is not None else d.p_source,
                 "lr": self.lr if self.lr is not None else d.lr,
                 "batch_size": self.batch_size if self.batch_size is not None else d.batch_size,
+                "min_iterations": (self.min_iterations if self.min_iterations is not None
+                                   else min(DEFAULT_MIN_ITERATIONS, self.max_iterations)),
+                "post_filter": self.post_filter if self.post_filter is not None else d.post_filter,
+                "post_filter_passes": (self.post_filter_passes if self.post_filter_passes is not None
+                                       else d.post_filter_passes),
+                "even_density": self.even_density if self.even_density is not None else d.even_density,
             }
         )
 

@@ -1,6 +1,11 @@
 """consolidate(): the whole method on one cloud, from input points to output points.
 
-    cloud --frame--> unit cloud --labels--> sampler --train--> G --synthesise--> output
+    cloud --frame--> unit cloud --outliers out--> inliers --labels--> sampler
+          --train--> G --synthesise--> outliers, strays out --> (even density) --> (bilateral) --> output
+
+``prepare``, ``make_trainer`` and ``synthesise_output`` are the three
+stages, public so that the learning-curve benchmark can score snapshots of
+one training run exactly as ``consolidate`` would finish them.
 
 This is the engine's one entry point for the CLI, the worker and the
 benchmarks; everything it needs arrives as arguments and everything it
@@ -14,12 +19,17 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 
+from selfsample.evenness import even_subset
 from selfsample.events import JobCanceled, ProgressCallback, ProgressEvent, Stage, StopReason, StopRequest
-from selfsample.frame import fit_frame
+from selfsample.frame import Frame, fit_frame
 from selfsample.io import PointCloud
 from selfsample.labels import density, estimate_normals, label_points
+from selfsample.network import NetworkSpec
 from selfsample.params import JobParams, Mode, default_output_points, default_subset_size, default_target_size
+from selfsample.outliers import drop_outliers, inlier_mask
+from selfsample.postfilter import bilateral_filter
 from selfsample.sampling import SubsetSampler
 from selfsample.strays import keep_supported
 from selfsample.synthesis import synthesise
@@ -30,15 +40,28 @@ from selfsample.train import TrainConfig, Trainer, pick_device
 # subsets (the paper's advice for low-resolution inputs).
 MIN_POSITIVES = 64
 NORMAL_K = 16
-STRAY_MARGIN = 0.03         # synthesise this much more, so strays can go
+STRAY_MARGIN = 0.03         # synthesise this much more, so outliers and strays can go
 SPARSE_MAX_P_TARGET = 0.9   # the candle demo's p_T: never ask for more
+EVEN_OVERSAMPLE = 5.0       # even_density synthesises this many times the points asked for
+PAIR_LAYERS: int | None = None  # MLP layers per neighbour pair (None: NetworkSpec's own)
+
+
+def _cpu_has_bf16() -> bool:
+    """bf16 matrix units (AVX512-BF16 or AMX); elsewhere bf16 is emulated and slower."""
+    try:
+        return bool(torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported())
+    except AttributeError:      # a torch without these probes
+        return False
+
+
+CPU_BF16 = _cpu_has_bf16()  # bf16 autocast on CPU (README, "Figures": 1.45x, quality unchanged)
 
 
 @dataclass
 class ConsolidationResult:
     points: np.ndarray                  # (N, 3) float64, the input's coordinates and units
-    normals: np.ndarray                 # (N, 3) float32 PCA normals of the output
-    labels: np.ndarray                  # (n_input,) bool, positives of the input
+    normals: np.ndarray                 # (N, 3) float32 normals of the output (oriented after a post-filter)
+    labels: np.ndarray                  # (n_input,) bool, positives of the input (outliers: False)
     history: list[dict[str, Any]]       # one Evaluation dict per novelty evaluation
     stop_reason: StopReason
     iterations: int
@@ -49,16 +72,50 @@ class ConsolidationResult:
     subset_size: int = 0
     target_size: int = 0
     balanced: bool = True               # False when the uniform fallback was used
+    outliers: int = 0                   # input points removed as outliers
     params: dict[str, Any] = field(default_factory=dict)
 
 
+@dataclass
+class Prepared:
+    """Everything training and synthesis need, computed once from the input.
+
+    ``unit`` holds the input's inliers in the unit frame; ``labels`` are theirs.
+    """
+
+    params: JobParams                   # resolved, with sparse mode's p_T filled in
+    frame: Frame
+    unit: np.ndarray
+    inliers: np.ndarray                 # (n_input,) bool
+    labels: np.ndarray
+    balanced: bool
+    subset_size: int
+    target_size: int
+    device: torch.device
+
+    def full_labels(self) -> np.ndarray:
+        """Labels over the whole input (outliers are never positives)."""
+        out = np.zeros(len(self.inliers), dtype=bool)
+        out[self.inliers] = self.labels
+        return out
+
+    def sampler(self, rng: np.random.Generator) -> SubsetSampler:
+        """A sampler built like the training one (synthesis draws its subsets with it)."""
+        p = self.params
+        return SubsetSampler(self.labels if self.balanced else None, self.subset_size, p.p_target, p.p_source,
+                             rng, n_points=len(self.unit), target_size=self.target_size)
+
+
 def label_cloud(cloud: PointCloud, params: JobParams) -> np.ndarray:
-    """The input's positive/negative labels, as the sampler will balance them."""
+    """The input's positive/negative labels, as the sampler will balance them
+    (outliers, which never reach the sampler, are negatives)."""
     p = params.resolved()
     unit = fit_frame(cloud.points).to_unit(cloud.points)
-    if p.mode is Mode.denoise:
-        return np.zeros(len(unit), dtype=bool)
-    return label_points(unit, p.mode, p.k, p.seed)
+    keep = inlier_mask(unit) if p.remove_outliers else np.ones(len(unit), dtype=bool)
+    labels = np.zeros(len(unit), dtype=bool)
+    if p.mode is not Mode.denoise:
+        labels[keep] = label_points(unit[keep], p.mode, p.k, p.seed)
+    return labels
 
 
 def resolve_subset_size(params: JobParams, n_points: int, device: str = "cpu") -> int:
@@ -91,13 +148,16 @@ def resolve_target_size(params: JobParams, n_points: int, subset_size: int, n_po
     return default_target_size(n_points, subset_size, n_positives or 0, p_target)
 
 
-def train_config(p: JobParams, subset_size: int, target_size: int | None = None) -> TrainConfig:
+def train_config(p: JobParams, subset_size: int, target_size: int | None = None,
+                 device: torch.device | None = None) -> TrainConfig:
     """TrainConfig from resolved JobParams."""
     return TrainConfig(
         subset_size=subset_size,
         target_size=target_size,
         batch_size=p.batch_size,
         lr=p.lr,
+        lr_schedule=p.lr_schedule,
+        squared_loss=p.chamfer == "squared",
         max_iterations=p.max_iterations,
         min_iterations=p.min_iterations,
         time_budget=p.time_budget,
@@ -106,7 +166,91 @@ def train_config(p: JobParams, subset_size: int, target_size: int | None = None)
         p_target=p.p_target,
         p_source=p.p_source,
         seed=p.seed,
+        autocast=None if device is None else default_autocast(device),
+        spec=NetworkSpec() if PAIR_LAYERS is None else NetworkSpec().with_pair_layers(PAIR_LAYERS),
     )
+
+
+def default_autocast(device: torch.device) -> bool:
+    """bf16 autocast where it measured as fast and as good as fp32 (README, "Figures")."""
+    return device.type == "cuda" or CPU_BF16
+
+
+def prepare(cloud: PointCloud, params: JobParams) -> Prepared:
+    """Frame, outliers, labels and subset sizes: the work before training."""
+    p = params.resolved()
+    device = pick_device(p.device)
+    frame = fit_frame(cloud.points)
+    unit_all = frame.to_unit(cloud.points)
+    inliers = inlier_mask(unit_all) if p.remove_outliers else np.ones(len(unit_all), dtype=bool)
+    unit = unit_all[inliers]
+    n = len(unit)
+    labels = (np.zeros(n, dtype=bool) if p.mode is Mode.denoise
+              else label_points(unit, p.mode, p.k, p.seed))
+    balanced = p.mode is not Mode.denoise and MIN_POSITIVES <= labels.sum() <= n - MIN_POSITIVES
+    if balanced and p.mode is Mode.sparse and params.p_target is None:
+        share = sparse_target_share(unit, labels, p.k)
+        p = p.model_copy(update={"p_target": float(np.clip(share, p.p_source, SPARSE_MAX_P_TARGET))})
+    subset_size = resolve_subset_size(p, n, device.type)
+    target_size = resolve_target_size(p, n, subset_size, int(labels.sum()) if balanced else None)
+    return Prepared(p, frame, unit, inliers, labels, balanced, subset_size, target_size, device)
+
+
+def make_trainer(prep: Prepared) -> Trainer:
+    return Trainer(prep.unit, prep.labels if prep.balanced else None,
+                   train_config(prep.params, prep.subset_size, prep.target_size, prep.device), prep.device)
+
+
+def synthesise_output(
+    prep: Prepared,
+    model: torch.nn.Module,
+    n_out: int,
+    *,
+    autocast: bool = False,
+    input_points: np.ndarray | None = None,
+    on_chunk=None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """``n_out`` consolidated points (input coordinates) and their normals.
+
+    synthesise -> drop outliers and strays -> even out the density (sparse
+    mode) -> bilateral post-filter -> back to the input's frame (+ the
+    input's inliers, given as ``input_points``, when include_input).
+    """
+    p = prep.params
+    n_new = max(n_out - len(prep.unit), 0) if p.include_input else n_out
+    rng = np.random.default_rng(p.seed + 2)
+    n_even = int(np.ceil(n_new * EVEN_OVERSAMPLE)) if p.even_density else n_new
+    margin = STRAY_MARGIN if (p.remove_strays or p.remove_outliers) else 0.0
+    n_make = int(np.ceil(n_even * (1 + margin)))
+    new = np.empty((0, 3))
+    if n_new > 0:
+        new = synthesise(model, prep.unit, n_make, prep.sampler(rng), prep.device, autocast=autocast,
+                         on_chunk=on_chunk)
+        if p.remove_outliers:
+            # The same test as on the input: what G made of an outlier the
+            # input test missed is as isolated in the output as it was there.
+            new = drop_outliers(new, n_even)
+        if p.remove_strays:
+            new = keep_supported(new, prep.unit, n_even, rng)
+        elif len(new) > n_even:
+            new = new[rng.choice(len(new), size=n_even, replace=False)]
+        if p.even_density:
+            new = even_subset(new, n_new, rng)
+    normals = None
+    if p.post_filter == "bilateral" and len(new) > 0:
+        new, normals = bilateral_filter(new, p.post_filter_passes)
+    # The input joins in its own coordinates, so included points are exact.
+    parts = [prep.frame.from_unit(new)]
+    if p.include_input and input_points is not None:
+        parts.append(np.asarray(input_points, dtype=np.float64))
+        normals = None
+    points = np.concatenate(parts)
+    if len(points) > n_out:
+        points = points[rng.choice(len(points), size=n_out, replace=False)]
+        normals = None
+    if normals is None:
+        normals = estimate_normals(points, min(NORMAL_K, len(points) - 1))
+    return points, normals.astype(np.float32)
 
 
 def consolidate(
@@ -125,63 +269,38 @@ def consolidate(
     """
     emit = on_event or (lambda ev: None)
     p = params.resolved()
-    device = pick_device(p.device)
-    n = len(cloud.points)
     emit(ProgressEvent(stage=Stage.preparing, max_iterations=p.max_iterations, message="labelling points"))
-    frame = fit_frame(cloud.points)
-    unit = frame.to_unit(cloud.points)
-    labels = label_cloud(cloud, p)
-    balanced = p.mode is not Mode.denoise and MIN_POSITIVES <= labels.sum() <= n - MIN_POSITIVES
-    if balanced and p.mode is Mode.sparse and params.p_target is None:
-        share = sparse_target_share(unit, labels, p.k)
-        p = p.model_copy(update={"p_target": float(np.clip(share, p.p_source, SPARSE_MAX_P_TARGET))})
-    subset_size = resolve_subset_size(p, n, device.type)
-    target_size = resolve_target_size(p, n, subset_size, int(labels.sum()) if balanced else None)
-    trainer = Trainer(unit, labels if balanced else None, train_config(p, subset_size, target_size), device)
+    prep = prepare(cloud, params)
+    p = prep.params
+    trainer = make_trainer(prep)
     outcome = trainer.run(emit, should_stop, checkpoint_path, checkpoint_every)
     if outcome.stop_reason is StopReason.canceled:
         raise JobCanceled("training was canceled")
 
-    n_out = p.points or default_output_points(n)
+    n_out = p.points or default_output_points(len(cloud.points))
     emit(_synth_event(outcome, 0, n_out))
-    n_new = max(n_out - n, 0) if p.include_input else n_out
-    rng = np.random.default_rng(p.seed + 2)
-    sources = SubsetSampler(labels if balanced else None, subset_size, p.p_target, p.p_source, rng,
-                            n_points=n, target_size=target_size)
-    n_make = int(np.ceil(n_new * (1 + STRAY_MARGIN))) if p.remove_strays else n_new
-    parts = [] if n_new == 0 else [
-        synthesise(
-            outcome.model, unit, n_make, sources, device,
-            autocast=trainer.use_autocast,
-            on_chunk=lambda done, total: emit(_synth_event(outcome, done, total)),
-        )
-    ]
-    if parts and p.remove_strays:
-        parts = [keep_supported(parts[0], unit, n_new, rng)]
-    # The input joins in its own coordinates, so included points are exact.
-    parts = [frame.from_unit(part) for part in parts]
-    if p.include_input:
-        parts.append(np.asarray(cloud.points, dtype=np.float64))
-    points = np.concatenate(parts)
-    if len(points) > n_out:
-        points = points[rng.choice(len(points), size=n_out, replace=False)]
-    normals = estimate_normals(points, min(NORMAL_K, len(points) - 1)).astype(np.float32)
+    points, normals = synthesise_output(
+        prep, outcome.model, n_out, autocast=trainer.use_autocast,
+        input_points=np.asarray(cloud.points)[prep.inliers],
+        on_chunk=lambda done, total: emit(_synth_event(outcome, done, total)),
+    )
     emit(ProgressEvent(stage=Stage.done, iteration=outcome.iterations, max_iterations=p.max_iterations,
                        elapsed=outcome.seconds, remaining=0.0, stop_reason=outcome.stop_reason))
     return ConsolidationResult(
         points=points,
         normals=normals,
-        labels=labels,
+        labels=prep.full_labels(),
         history=outcome.history,
         stop_reason=outcome.stop_reason,
         iterations=outcome.iterations,
         train_seconds=outcome.seconds,
         resumed_from=outcome.resumed_from,
-        input_points=n,
-        device=str(device),
-        subset_size=subset_size,
-        target_size=target_size,
-        balanced=balanced,
+        input_points=len(cloud.points),
+        device=str(prep.device),
+        subset_size=prep.subset_size,
+        target_size=prep.target_size,
+        balanced=prep.balanced,
+        outliers=int((~prep.inliers).sum()),
         params=p.model_dump(mode="json"),
     )
 

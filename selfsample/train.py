@@ -16,11 +16,12 @@ history, so a job moved to another worker resumes where it left off.
 
 from __future__ import annotations
 
+import math
 import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable, Sequence
 
 import numpy as np
 import torch
@@ -51,6 +52,8 @@ class TrainConfig:
     seed: int
     target_size: int | None = None  # None: the same as subset_size
     squared_loss: bool = True
+    lr_schedule: str = "cosine"     # or "constant"; see lr_factor_at()
+    lr_floor: float = 0.02          # the cosine ends at this share of lr
     ema_decay: float = 0.995
     probes: int = 2
     lr_factor: float = 0.3
@@ -93,6 +96,27 @@ def warmup_ema(decay: float):
                 e.copy_(p)
 
     return update
+
+
+def lr_factor_at(fraction: float, schedule: str, floor: float) -> float:
+    """The share of the base learning rate at ``fraction`` of the run (0..1).
+
+    Under a wall-clock budget the run's length is known in advance, so the
+    rate can decay to near zero exactly as the budget runs out (cosine):
+    large steps early, fine ones while the points settle. A constant rate
+    leaves the last weights jittering around the optimum, which the
+    weight average only partly removes.
+    """
+    if schedule == "constant":
+        return 1.0
+    if schedule != "cosine":
+        raise ValueError(f"unknown lr schedule {schedule!r}")
+    f = min(max(fraction, 0.0), 1.0)
+    return floor + (1.0 - floor) * 0.5 * (1.0 + math.cos(math.pi * f))
+
+
+#: ``on_mark(trainer, elapsed)``: called once training time passes each mark.
+MarkCallback = Callable[["Trainer", float], None]
 
 
 def mean_spacing(points: np.ndarray) -> float:
@@ -144,12 +168,17 @@ class Trainer:
         self.history: list[dict[str, Any]] = []
         self.resumed_from: int | None = None
         self.criterion_said_stop = False
+        self.lr_scale = 1.0             # the novelty criterion's cuts, multiplied
+        self.fraction = 0.0             # share of the budget (time or iterations) used
 
     # ---- one step -------------------------------------------------------
     def step(self) -> float:
         src_idx, tgt_idx = self.sampler.sample_batch(self.cfg.batch_size)
         src = self.points[torch.from_numpy(src_idx).to(self.device)]
         tgt = self.points[torch.from_numpy(tgt_idx).to(self.device)]
+        lr = self.cfg.lr * self.lr_scale * lr_factor_at(self.fraction, self.cfg.lr_schedule, self.cfg.lr_floor)
+        for group in self.opt.param_groups:
+            group["lr"] = lr
         self.model.train()
         self.opt.zero_grad(set_to_none=True)
         with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.use_autocast):
@@ -185,16 +214,31 @@ class Trainer:
         should_stop: StopRequest | None = None,
         checkpoint_path: Path | None = None,
         checkpoint_every: int = 200,
+        marks: Sequence[float] = (),
+        on_mark: MarkCallback | None = None,
     ) -> TrainOutcome:
+        """Train until a limit; ``on_mark`` runs as training time passes each
+        of ``marks`` (seconds), and the time it takes is not counted (the
+        learning curves of ``benchmarks/quality/curve.py`` score snapshots
+        this way)."""
         cfg = self.cfg
         emit = on_event or (lambda ev: None)
         if checkpoint_path is not None and Path(checkpoint_path).exists():
             self.load_checkpoint(Path(checkpoint_path))
         start = time.monotonic()
+        pending = sorted(m for m in marks if m > self.elapsed_before)
         losses: list[float] = []
         last = self.history[-1] if self.history else None
         reason: StopReason | None = None
         while (reason := self._limit_reached(should_stop, start)) is None:
+            elapsed = self.elapsed_before + time.monotonic() - start
+            if pending and elapsed >= pending[0] and on_mark is not None:
+                paused = time.monotonic()
+                while pending and elapsed >= pending[0]:
+                    pending.pop(0)
+                    on_mark(self, elapsed)
+                start += time.monotonic() - paused
+            self.fraction = max(elapsed / cfg.time_budget, self.iteration / cfg.max_iterations)
             losses.append(self.step())
             if self.iteration % cfg.eval_interval == 0:
                 last = self._evaluate_and_judge(losses)
@@ -230,8 +274,7 @@ class Trainer:
         self.history.append(ev.to_dict())
         verdict = self.criterion.update(ev)
         if verdict is Verdict.lower_lr:
-            for group in self.opt.param_groups:
-                group["lr"] *= self.cfg.lr_factor
+            self.lr_scale *= self.cfg.lr_factor
         self.criterion_said_stop = verdict is Verdict.stop
         return self.history[-1]
 
@@ -274,6 +317,7 @@ class Trainer:
             "torch_rng": torch.get_rng_state(),
             "np_rng": self.rng.bit_generator.state,
             "criterion": self.criterion.state_dict(),
+            "lr_scale": self.lr_scale,
             "history": self.history,
             "prev_probe_out": None if self.prev_probe_out is None else self.prev_probe_out.cpu(),
         }
@@ -294,6 +338,7 @@ class Trainer:
         torch.set_rng_state(state["torch_rng"])
         self.rng.bit_generator.state = state["np_rng"]
         self.criterion.load_state_dict(state["criterion"])
+        self.lr_scale = state.get("lr_scale", self.cfg.lr_factor ** self.criterion.drops_done)
         self.history = list(state["history"])
         prev = state["prev_probe_out"]
         self.prev_probe_out = None if prev is None else prev.to(self.device)

@@ -42,6 +42,7 @@ class ResultSummary(BaseModel):
     points: int
     input_points: int
     positives: int = Field(description="input points labelled positive (sharp / sparse)")
+    outliers: int = Field(0, description="input points removed as outliers before training")
     iterations: int
     stop_reason: str | None
     train_seconds: float

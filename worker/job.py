@@ -194,6 +194,7 @@ class JobRun:
             "points": int(result.points.shape[0]),
             "input_points": int(result.input_points),
             "positives": int(np.count_nonzero(result.labels)),
+            "outliers": int(result.outliers),
             "iterations": int(result.iterations),
             "stop_reason": stop_reason,
             "train_seconds": float(result.train_seconds),

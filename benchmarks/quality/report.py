@@ -308,6 +308,11 @@ def markdown(results: dict[str, Any], figs: dict[str, list[Path]], fig_prefix: s
     if results.get("skipped_cases"):
         lines += ["", "## Skipped cases", ""] + [f"- `{c}`: {r}" for c, r in results["skipped_cases"].items()]
     lines += ["", "## Engine runs", ""] + engine_runs(results)
+    curves = Path(__file__).resolve().parent / "CURVES.md"
+    if curves.is_file():
+        lines += ["", "## Learning curves (quality against training time)", "",
+                  "From `python -m benchmarks.quality.curve`; see its section in README.md.", "",
+                  curves.read_text().strip().replace("](figures/", f"]({fig_prefix}")]
     if CLOSING_NOTE.is_file():
         lines += ["", "## Closing note", "", CLOSING_NOTE.read_text().strip()]
     return "\n".join(lines) + "\n"

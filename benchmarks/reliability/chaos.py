@@ -41,7 +41,7 @@ KINDS = ("worker", "horse")
 
 CHAOS_JOB = {
     "mode": "sharp",
-    "points": "20000",
+    "points": "60000",
     "max_iterations": "60",
     "min_iterations": "60",
     "eval_interval": "5",

@@ -81,3 +81,37 @@ def test_labels_refuses_an_output_that_cannot_hold_labels(tmp_path, cube_xyz):
     r = selfsample("labels", str(cube_xyz), "-o", str(tmp_path / "labels.xyz"))
     assert r.returncode == 2
     assert ".ply" in r.stderr
+
+
+@pytest.mark.parametrize("command", [[], ["consolidate"], ["labels"], ["serve"], ["submit"]])
+def test_help_of_the_program_and_of_every_subcommand_prints_and_exits_zero(command):
+    r = selfsample(*command, "--help", timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert "usage: selfsample" in r.stdout
+
+
+def test_version_is_printed():
+    r = selfsample("--version", timeout=60)
+    assert r.returncode == 0
+    assert r.stdout.startswith("selfsample ")
+
+
+def test_an_output_folder_that_does_not_exist_fails_before_training(tmp_path, cube_xyz):
+    r = selfsample("consolidate", str(cube_xyz), "-o", str(tmp_path / "no" / "such" / "o.ply"), timeout=60)
+    assert r.returncode == 2
+    assert "does not exist" in r.stderr and "Traceback" not in r.stderr
+    assert "stop reason" not in r.stderr
+
+
+def test_max_iterations_alone_lowers_the_default_floor_of_the_stop_criterion(tmp_path, cube_xyz):
+    out = tmp_path / "o.ply"
+    r = selfsample("consolidate", str(cube_xyz), "-o", str(out), "--max-iterations", "5", "--points", "600")
+    assert r.returncode == 0, r.stderr
+    assert "iterations: 5" in r.stderr
+
+
+def test_a_boolean_that_is_on_by_default_can_be_turned_off(tmp_path, cube_xyz):
+    out = tmp_path / "o.ply"
+    r = selfsample("consolidate", str(cube_xyz), "-o", str(out), "--max-iterations", "5", "--points", "600",
+                   "--no-remove-strays", "--no-remove-outliers", "--post-filter", "none")
+    assert r.returncode == 0, r.stderr

@@ -53,7 +53,9 @@ def test_sharp_mode_puts_more_points_on_edges_and_stays_on_the_surface(noisy_cub
 def test_output_is_in_the_input_coordinates_and_units():
     """A scan 1000x larger and far from the origin comes back at its own scale."""
     pts = cube_surface(1500, noise=0.0, seed=3) * 1000.0 + np.array([5e4, -2e4, 300.0])
-    params = JobParams(mode="denoise", max_iterations=5, min_iterations=0, points=1000)
+    # no post-filter: this pins the frame, and a bilateral pass on a clean
+    # 1500-point cube moves corner points by a few percent of the side
+    params = JobParams(mode="denoise", max_iterations=5, min_iterations=0, points=1000, post_filter="none")
     out = consolidate(PointCloud(pts, None), params).points
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     assert out.shape == (1000, 3)
@@ -90,3 +92,57 @@ def test_strays_far_from_every_input_point_are_removed():
     assert kept.shape == (1000, 3)
     assert (support_ratio(kept, surface) <= 1.5).all()
     assert not np.isin(kept, strays).all(axis=1).any()
+
+
+def test_outliers_of_the_input_are_removed_before_training_and_never_reach_the_output():
+    rng = np.random.default_rng(1)
+    cube = cube_surface(3000, noise=0.01, seed=11)
+    strays = rng.uniform(-1.8, 1.8, (300, 3))
+    strays = strays[np.abs(strays).max(axis=1) > 1.3]
+    pts = np.vstack([cube, strays])
+    common = dict(mode="denoise", max_iterations=20, min_iterations=0, points=3000, seed=0)
+    kept = consolidate(PointCloud(pts, None), JobParams(**common))
+    assert kept.outliers >= 0.7 * len(strays)      # the rest are within a few spacings of the cube
+    assert (cube_distance(kept.points) > 0.2).mean() < 0.002
+    assert kept.labels.shape == (len(pts),)
+    raw = consolidate(PointCloud(pts, None), JobParams(**common, remove_outliers=False, post_filter="none"))
+    assert raw.outliers == 0
+    assert (cube_distance(raw.points) > 0.2).mean() > 0.02
+
+
+def test_bilateral_post_filter_moves_the_output_onto_the_surface_and_orients_normals(noisy_cube):
+    common = dict(mode="denoise", max_iterations=20, min_iterations=0, points=len(noisy_cube), seed=0)
+    plain = consolidate(PointCloud(noisy_cube, None), JobParams(**common, post_filter="none"))
+    filtered = consolidate(PointCloud(noisy_cube, None), JobParams(**common, post_filter="bilateral",
+                                                                  post_filter_passes=2))
+    assert cube_distance(filtered.points).mean() < 0.8 * cube_distance(plain.points).mean()
+    outward = np.sum(filtered.normals * filtered.points, axis=1) > 0
+    assert max(outward.mean(), 1 - outward.mean()) > 0.97
+
+
+def test_even_density_output_is_more_evenly_dense_than_without():
+    from selfsample.labels import density
+
+    rng = np.random.default_rng(4)
+    cube = cube_surface(30000, seed=12)
+    cube = cube[rng.random(len(cube)) < np.where(cube[:, 0] > 0, 1.0, 0.15)]   # a sparse half
+    common = dict(mode="sparse", max_iterations=10, min_iterations=0, points=4000, seed=0)
+
+    def spread(points):
+        d = density(points, 10)
+        q25, q50, q75 = np.percentile(d, [25, 50, 75])
+        return (q75 - q25) / q50
+
+    even = consolidate(PointCloud(cube, None), JobParams(**common))
+    plain = consolidate(PointCloud(cube, None), JobParams(**common, even_density=False))
+    assert even.points.shape == plain.points.shape == (4000, 3)
+    assert spread(even.points) < 0.8 * spread(plain.points)
+
+
+def test_unknown_post_filter_is_a_validation_error():
+    from pydantic import ValidationError
+
+    with pytest.raises(ValidationError, match="post_filter"):
+        JobParams(post_filter="median")
+    with pytest.raises(ValidationError, match="post_filter_passes"):
+        JobParams(post_filter_passes=0)

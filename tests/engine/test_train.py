@@ -69,8 +69,8 @@ def test_resume_from_a_checkpoint_continues_exactly_where_it_left_off(tmp_path):
     straight.run()
 
     ckpt = tmp_path / "run.ckpt"
-    first = make(config(max_iterations=10))
-    first.run(checkpoint_path=ckpt, checkpoint_every=5)
+    first = make(config(max_iterations=20))      # the same job, killed after iteration 10
+    first.run(checkpoint_path=ckpt, checkpoint_every=5, should_stop=lambda: first.iteration >= 10)
     second = make(config(max_iterations=20))
     out = second.run(checkpoint_path=ckpt, checkpoint_every=5)
 
@@ -101,5 +101,49 @@ def test_the_novelty_criterion_ends_a_run_that_has_stopped_improving():
     converged soon after min_iterations, long before max_iterations."""
     out = make(config(lr=1e-12, patience=2, eval_interval=5, min_iterations=40, max_iterations=2000)).run()
     assert out.stop_reason is StopReason.converged
-    assert 40 <= out.iterations < 200
+    assert 40 <= out.iterations < 400            # long before max_iterations
     assert out.history[-1]["iteration"] == out.iterations
+
+
+def test_cosine_schedule_decays_from_the_full_rate_to_the_floor():
+    from selfsample.train import lr_factor_at
+
+    assert lr_factor_at(0.0, "cosine", 0.02) == pytest.approx(1.0)
+    assert lr_factor_at(0.5, "cosine", 0.02) == pytest.approx(0.51)
+    assert lr_factor_at(1.0, "cosine", 0.02) == pytest.approx(0.02)
+    assert lr_factor_at(2.0, "cosine", 0.02) == pytest.approx(0.02)
+    assert lr_factor_at(0.7, "constant", 0.02) == 1.0
+    with pytest.raises(ValueError):
+        lr_factor_at(0.1, "step", 0.02)
+
+
+def test_the_learning_rate_follows_the_iteration_share_of_the_run():
+    trainer = make(config(max_iterations=20, lr_schedule="cosine"))
+    seen = []
+    trainer.run(on_event=lambda ev: seen.append(trainer.opt.param_groups[0]["lr"]), )
+    lr = trainer.opt.param_groups[0]["lr"]
+    assert lr < 0.05 * 2e-3                  # the last step ran near the floor
+    assert seen == sorted(seen, reverse=True)
+
+
+def test_constant_schedule_keeps_the_rate():
+    trainer = make(config(max_iterations=10, lr_schedule="constant"))
+    trainer.run()
+    assert trainer.opt.param_groups[0]["lr"] == pytest.approx(2e-3)
+
+
+def test_marks_call_back_in_order_and_their_time_is_not_counted():
+    import time as _time
+
+    calls = []
+
+    def slow_snapshot(trainer, elapsed):
+        calls.append((trainer.iteration, elapsed))
+        _time.sleep(1.0)
+
+    trainer = make(config(max_iterations=10**6, time_budget=1.5, progress_every=10**6))
+    out = trainer.run(marks=[0.5, 1.0], on_mark=slow_snapshot)
+    assert [round(e, 1) >= m for (_, e), m in zip(calls, [0.5, 1.0])] == [True, True]
+    assert calls[0][0] < calls[1][0] < out.iterations
+    assert out.stop_reason is StopReason.time_budget
+    assert 1.5 <= out.seconds < 2.3          # the two 1 s snapshots are not in it

@@ -1,0 +1,350 @@
+"""Learning curves: quality against wall time of training, beside the classical baselines.
+
+    python -m benchmarks.quality.curve --variant current                      # sharp, sparse, denoise-1.0 to 300 s
+    python -m benchmarks.quality.curve --variant old --param lr_schedule=constant --param remove_outliers=false
+    python -m benchmarks.quality.curve --report-only --publish               # CURVES.md + figures/curve-*.png
+
+For each case, the engine trains once with the given budget; as training
+time passes each mark (30, 60, 150, 300, ... s up to the budget) the
+weight average is snapshotted, synthesised and scored, and the clock is
+paused while that happens (:meth:`selfsample.train.Trainer.run`'s marks).
+The last point is the model the pipeline would return at that budget.
+Every snapshot is scored as the pipeline's own output (the variant's
+post-filter) and, with ``--post-passes``, also with 0..k bilateral passes,
+so one training run tells how much the post-filter adds.
+
+Note on schedules: with the default cosine learning rate a snapshot at
+60 s of a 300 s run is not what a 60 s budget would give (the rate has not
+decayed yet); only the last point of a curve is a finished run. Curves to
+compare variants therefore share one budget.
+
+Results accumulate in ``<out>/curves.json`` keyed by variant and case, and
+the classical baselines (CGAL, seconds each) are computed once per case.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import os
+import shlex
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import cases as cases_mod
+from .__main__ import _param
+from .evaluate import build_truth, evaluate
+from .methods import METHODS, RunSettings
+from .runner import environment, log
+
+PUBLISH_DIR = Path(__file__).resolve().parent
+DEFAULT_CASES = ("sharp", "sparse", "denoise-1.0")
+MARKS = (30.0, 60.0, 150.0, 300.0, 600.0, 1200.0)
+BASELINES = ("wlop", "ear", "ear-edge", "bilateral", "jet")
+
+
+@dataclass(frozen=True)
+class Criterion:
+    """One measure of a case, the baselines it must beat, and which way is better."""
+
+    key: str
+    title: str
+    references: tuple[str, ...]
+    higher_is_better: bool
+    fixed: float | None = None     # a target instead of a baseline (sparse: 2.5x)
+
+
+CRITERIA: dict[str, tuple[Criterion, ...]] = {
+    "sharp": (
+        Criterion("f@0.005", "edge F@0.005", ("ear", "ear-edge"), True),
+        Criterion("nerr_in_out", "sharp-region normal error in+out (deg)", ("ear", "ear-edge"), False),
+        Criterion("dist_mean", "mean distance to the surface", BASELINES, False),
+        Criterion("outlier_share", "share of points off the surface", BASELINES, False),
+    ),
+    "sparse": (
+        Criterion("ratio", "input density IQR / IQR", (), True, fixed=2.5),
+        Criterion("coverage_p95", "coverage p95 (holes)", ("input",), False),
+        Criterion("dist_mean", "mean distance to the surface", BASELINES, False),
+    ),
+    "denoise": (
+        Criterion("dist_mean", "mean distance to the surface", ("bilateral", "jet", "wlop"), False),
+    ),
+}
+
+
+def scores(case: cases_mod.Case, truth, points: np.ndarray, input_iqr: float | None) -> dict[str, float]:
+    m = evaluate(case, truth, points, seed=0).measures
+    if input_iqr is not None and m.get("density_iqr"):
+        m["ratio"] = input_iqr / m["density_iqr"]
+    return m
+
+
+def baseline_scores(case: cases_mod.Case, truth, cache: dict[str, Any]) -> dict[str, dict[str, float]]:
+    """The input's and each classical method's measures (cached per case)."""
+    if case.name in cache:
+        return cache[case.name]
+    rows: dict[str, dict[str, float]] = {}
+    input_iqr = None
+    for name in ("input", *BASELINES):
+        method = METHODS[name]
+        if method.skip_reason(case):
+            continue
+        out = method.run(case, RunSettings())
+        rows[name] = scores(case, truth, out.points, input_iqr)
+        rows[name]["seconds"] = out.seconds
+        if name == "input":
+            input_iqr = rows[name]["density_iqr"]
+            rows[name]["ratio"] = 1.0
+        log(f"  baseline {name}: {out.seconds:.1f}s")
+    cache[case.name] = rows
+    return rows
+
+
+def run_curve(case: cases_mod.Case, truth, overrides: dict[str, Any], budget: float, marks: list[float],
+              post_passes: list[int], input_iqr: float, device: str) -> list[dict[str, Any]]:
+    """Train once on ``case`` and score a snapshot at every mark and at the end."""
+    from selfsample.io import PointCloud
+    from selfsample.params import JobParams
+    from selfsample.pipeline import make_trainer, prepare, synthesise_output
+    from selfsample.postfilter import bilateral_filter
+
+    params = JobParams(**{"mode": case.mode, "time_budget": budget, "points": case.target_points,
+                          "device": device, **overrides})
+    t0 = time.perf_counter()
+    prep = prepare(PointCloud(points=case.points.copy(), normals=None), params)
+    prep_seconds = time.perf_counter() - t0
+    trainer = make_trainer(prep)
+    raw_prep = type(prep)(**{**prep.__dict__, "params": prep.params.model_copy(update={"post_filter": "none"})})
+    own = prep.params.post_filter, prep.params.post_filter_passes
+    points: list[dict[str, Any]] = []
+    final: dict[str, Any] = {}
+
+    def snapshot(tr, elapsed: float) -> None:
+        t = time.perf_counter()
+        model = tr.ema.module
+        raw, _ = synthesise_output(raw_prep, model, case.target_points, autocast=tr.use_autocast)
+        final["synth_seconds"] = time.perf_counter() - t
+        row: dict[str, Any] = {"t": elapsed, "iteration": tr.iteration, "series": {}}
+        passes = sorted(set(post_passes) | ({own[1]} if own[0] == "bilateral" else {0}))
+        for k in passes:
+            pts = raw if k == 0 else bilateral_filter(raw, k)[0]
+            row["series"]["none" if k == 0 else f"bilateral{k}"] = scores(case, truth, pts, input_iqr)
+        row["series"]["default"] = row["series"]["none" if own[0] == "none" else f"bilateral{own[1]}"]
+        t_post = time.perf_counter()
+        final["points"] = raw if own[0] == "none" else bilateral_filter(raw, own[1])[0]
+        final["synth_seconds"] += time.perf_counter() - t_post
+        points.append(row)
+        main = row["series"]["default"]
+        log(f"  t={elapsed:.0f}s it={tr.iteration} " + " ".join(
+            f"{c.key}={main.get(c.key, float('nan')):.4g}" for c in CRITERIA[case.kind]) +
+            f" (scored in {time.perf_counter() - t:.0f}s)")
+
+    outcome = trainer.run(marks=[m for m in marks if m < budget], on_mark=snapshot)
+    snapshot(trainer, outcome.seconds)
+    points[-1]["stop_reason"] = outcome.stop_reason.value
+    points[-1]["prepare_seconds"] = prep_seconds
+    info = {"mode": case.mode, "stop_reason": outcome.stop_reason.value, "iterations": int(outcome.iterations),
+            "train_seconds": float(outcome.seconds), "device": str(prep.device), "overrides": overrides,
+            "subset_size": int(prep.subset_size), "balanced": bool(prep.balanced),
+            "seconds": prep_seconds + float(outcome.seconds) + final["synth_seconds"]}
+    return points, final["points"], info
+
+
+def record_row(quality_out: Path, case: cases_mod.Case, truth, output: np.ndarray, info: dict[str, Any],
+               budget: float, wall: float, command: str = "") -> None:
+    """Store the last snapshot as the ``ours`` row of a ``python -m benchmarks.quality`` results file,
+    so the report's tables use this very run instead of training again."""
+    from .runner import case_record, load_results, outputs_dir, save_results
+    from dataclasses import asdict
+    from datetime import datetime, timezone
+
+    quality_out.mkdir(parents=True, exist_ok=True)
+    results = load_results(quality_out)
+    if command and command not in results.setdefault("commands", []):
+        results["commands"].append(command)
+    results["cases"][case.name] = case_record(case)
+    folder = outputs_dir(quality_out, case.name)
+    folder.mkdir(parents=True, exist_ok=True)
+    np.save(folder / "ours.npy", output.astype(np.float32))
+    ev = evaluate(case, truth, output, seed=0)
+    if ev.surface_dist is not None:
+        np.save(folder / "ours.dist.npy", ev.surface_dist.astype(np.float32))
+    results["runs"].setdefault(case.name, {})["ours"] = {
+        "status": "ok", "seconds": wall, "metrics": ev.measures, "info": info,
+        "when": datetime.now(timezone.utc).isoformat(timespec="seconds"), "env": environment(),
+        "settings": asdict(RunSettings(budget=budget, overrides=info["overrides"]))}
+    save_results(quality_out, results)
+
+
+def crossing(series: list[dict[str, Any]], crit: Criterion, reference: float | None, which: str) -> str:
+    """The first snapshot time where ``which`` beats ``reference``, or 'not by T s'."""
+    if reference is None:
+        return "-"
+    for row in series:
+        v = row["series"].get(which, {}).get(crit.key)
+        if v is not None and ((v > reference) if crit.higher_is_better else (v < reference)):
+            return f"{row['t']:.0f} s"
+    return f"not by {series[-1]['t']:.0f} s" if series else "-"
+
+
+def reference_value(crit: Criterion, base: dict[str, dict[str, float]]) -> tuple[float | None, str]:
+    if crit.fixed is not None:
+        return crit.fixed, f"target {crit.fixed:g}"
+    vals = [(base[r][crit.key], r) for r in crit.references if r in base and crit.key in base[r]]
+    if not vals:
+        return None, "-"
+    v, name = (max if crit.higher_is_better else min)(vals)
+    return v, name
+
+
+def own_series(row: dict[str, Any]) -> str:
+    """The name of the series that is the variant's own output (what ``default`` points at)."""
+    return next(k for k, v in row["series"].items() if k != "default" and v == row["series"]["default"])
+
+
+def markdown(data: dict[str, Any], fig_prefix: str) -> str:
+    lines = ["Made by " + "; ".join(f"`{c}`" for c in data.get("commands", [])) + ".", "",
+             "Each curve is one training run at its budget; the clock stops while a snapshot is scored. "
+             "Every snapshot is scored with no post-filter (`none`) and with K bilateral passes "
+             "(`bilateralK`); `*` marks the variant's own output. Values are listed at each snapshot "
+             "time (value@seconds). The crossing is the first snapshot that beats the reference.", ""]
+    for case_name, base in data["baselines"].items():
+        kind = data["cases"][case_name]["kind"]
+        crits = CRITERIA[kind]
+        lines += [f"### `{case_name}` ({data['cases'][case_name]['description']})", "",
+                  f"![curve-{case_name}]({fig_prefix}curve-{case_name}.png)", "",
+                  "References (best classical method): " + "; ".join(
+                      f"{c.key}: {reference_value(c, base)[1]} {fmt(reference_value(c, base)[0])}" for c in crits), "",
+                  "| variant | series | " + " | ".join(c.key for c in crits) + " | crossing |",
+                  "|" + "---|" * (len(crits) + 3)]
+        for variant, runs in data["runs"].items():
+            series = runs.get(case_name, {}).get("points")
+            if not series:
+                continue
+            own = own_series(series[-1])
+            for which in sorted(k for k in series[-1]["series"] if k != "default"):
+                cells = [", ".join(f"{fmt(r['series'].get(which, {}).get(c.key))}@{r['t']:.0f}" for r in series)
+                         for c in crits]
+                cross = "; ".join(f"{c.key}: {crossing(series, c, reference_value(c, base)[0], which)}" for c in crits)
+                lines.append(f"| {variant} | {which}{' *' if which == own else ''} | " + " | ".join(cells) + f" | {cross} |")
+        lines += ["", "| variant | overrides | budget s | iterations | stop | load at start |", "|---|---|---|---|---|---|"]
+        for v, r in ((v, r[case_name]) for v, r in data["runs"].items() if case_name in r):
+            last = r["points"][-1]
+            lines.append(f"| {v} | {r['overrides'] or '-'} | {fmt(r['budget'])} | {last['iteration']} | "
+                         f"{last.get('stop_reason', '-')} | {r.get('load', '-')} |")
+        lines.append("")
+    return "\n".join(lines) + "\n"
+
+
+def fmt(v: Any) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return str(v)
+
+
+def figures(data: dict[str, Any], folder: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    folder.mkdir(parents=True, exist_ok=True)
+    for case_name, base in data["baselines"].items():
+        crits = CRITERIA[data["cases"][case_name]["kind"]]
+        fig, axes = plt.subplots(1, len(crits), figsize=(4.2 * len(crits), 3.4), squeeze=False)
+        for ax, c in zip(axes[0], crits):
+            variants = [v for v, runs in data["runs"].items() if runs.get(case_name, {}).get("points")]
+            for variant in variants:
+                series = data["runs"][variant][case_name]["points"]
+                own = own_series(series[-1])
+                shown = sorted(k for k in series[-1]["series"] if k != "default") if variant == variants[-1] else [own]
+                for which in shown:
+                    ts = [r["t"] for r in series]
+                    vs = [r["series"].get(which, {}).get(c.key, np.nan) for r in series]
+                    ax.plot(ts, vs, marker="o", lw=2.0 if which == own else 1.0, ls="-" if which == own else ":",
+                            label=f"{variant} {which}" + (" *" if which == own else ""))
+            ref, name = reference_value(c, base)
+            if ref is not None:
+                ax.axhline(ref, color="k", ls="--", lw=1, label=f"best classical: {name}")
+            if "input" in base and c.key in base["input"]:
+                ax.axhline(base["input"][c.key], color="grey", ls=":", lw=1, label="input")
+            ax.set_xlabel("training wall time (s)")
+            ax.set_title(c.title, fontsize=9)
+            ax.grid(alpha=0.3)
+        axes[0][0].legend(fontsize=6, loc="best")
+        fig.suptitle(f"{case_name}: quality against training time (* = the variant's own output)", fontsize=10)
+        fig.tight_layout()
+        fig.savefig(folder / f"curve-{case_name}.png", dpi=110)
+        plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m benchmarks.quality.curve", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--variant", default="current", help="name of this engine variant in the results")
+    p.add_argument("--param", type=_param, action="append", default=[], metavar="KEY=VALUE",
+                   help="JobParams field for this variant, e.g. --param lr_schedule=constant (repeatable)")
+    p.add_argument("--set", action="append", default=[], metavar="MODULE.NAME=JSON",
+                   help="set an engine constant for this variant, e.g. --set selfsample.pipeline.CPU_BF16=true")
+    p.add_argument("--cases", default=",".join(DEFAULT_CASES))
+    p.add_argument("--budget", type=float, default=300.0, help="training seconds (default 300, the job default)")
+    p.add_argument("--marks", default=",".join(f"{m:g}" for m in MARKS), help="snapshot times (s) below the budget")
+    p.add_argument("--post-passes", default="0,1,2", help="bilateral pass counts scored at every snapshot")
+    p.add_argument("--out", type=Path, default=Path("bench-out/curves"))
+    p.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
+    p.add_argument("--record", type=Path, default=None, metavar="QUALITY_OUT",
+                   help="also store each case's last snapshot as the 'ours' row of that quality results folder")
+    p.add_argument("--report-only", action="store_true")
+    p.add_argument("--publish", action="store_true", help="write benchmarks/quality/CURVES.md and figures/curve-*.png")
+    args = p.parse_args(argv)
+    engine_constants = dict(_param(text) for text in args.set)
+    for dotted, value in engine_constants.items():
+        module, _, name = dotted.rpartition(".")
+        mod = importlib.import_module(module)
+        if not hasattr(mod, name):
+            p.error(f"{module} has no {name}")
+        setattr(mod, name, value)
+    args.out.mkdir(parents=True, exist_ok=True)
+    path = args.out / "curves.json"
+    data = json.loads(path.read_text()) if path.is_file() else {"runs": {}, "baselines": {}, "cases": {}, "commands": []}
+    command = "python -m benchmarks.quality.curve " + " ".join(shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:]))
+    if not args.report_only:
+        if command not in data["commands"]:
+            data["commands"].append(command)
+        marks = [float(m) for m in args.marks.split(",") if m.strip()]
+        post = [int(k) for k in args.post_passes.split(",") if k.strip()]
+        for name in [c.strip() for c in args.cases.split(",") if c.strip()]:
+            case = cases_mod.build_case(name, cases_mod.data_dir())
+            truth = build_truth(case)
+            data["cases"][name] = {"kind": case.kind, "description": case.description}
+            log(f"case {name}: {case.description}")
+            base = baseline_scores(case, truth, data["baselines"])
+            load = f"{os.getloadavg()[0]:.2f}"
+            series, output, info = run_curve(case, truth, dict(args.param), args.budget, marks, post,
+                                             base["input"]["density_iqr"], args.device)
+            data["runs"].setdefault(args.variant, {})[name] = {
+                "overrides": {**dict(args.param), **engine_constants}, "budget": args.budget, "points": series, "load": load,
+                "env": environment(), "when": time.strftime("%Y-%m-%dT%H:%M:%S")}
+            path.write_text(json.dumps(data, indent=1))
+            if args.record is not None:
+                record_row(args.record, case, truth, output, info, args.budget, info["seconds"], command)
+    figures(data, args.out / "figures")
+    md = markdown(data, "figures/")
+    (args.out / "CURVES.md").write_text(md)
+    if args.publish:
+        figures(data, PUBLISH_DIR / "figures")
+        (PUBLISH_DIR / "CURVES.md").write_text(md)
+    log(f"curves: {args.out / 'CURVES.md'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

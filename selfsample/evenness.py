@@ -1,0 +1,53 @@
+"""Evening out the density of a synthesised cloud (sparse mode's last step).
+
+Balanced training moves points towards the sparse regions, but within a
+time budget of minutes it only narrows the density gap; the paper's spot
+figure (density IQR 2.5x tighter than the input's) needs far more
+training than a CPU worker gets. So sparse mode synthesises several times
+the points asked for and keeps one point per cell of a voxel grid whose
+cell size is chosen (by bisection) so that just over ``n_keep`` cells are
+occupied; the surplus is dropped at random. Every occupied cell then holds
+one point whatever its neighbourhood's density, so the kept cloud is evenly
+dense wherever the synthesised one reached. The reference code's
+inference offers the same voxel downsampling to a target count.
+
+Why a grid and not a keep-probability of 1/density: the network maps an
+input point to nearly the same place in every subset it appears in, so a
+heavily oversampled cloud is made of tight clumps whose k-NN density
+estimate is noise. Measured on the benchmark's spot (90 s of training,
+input IQR / output IQR): 1/density 1.79 at 2x, 1.78 at 3x and 1.66 at 5x
+oversampling; the grid 1.73, 2.19 and 2.60.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+#: Bisection steps on the cell size: the count is then within a hair of n_keep.
+STEPS = 40
+
+
+def occupied_cells(points: np.ndarray, origin: np.ndarray, size: float) -> np.ndarray:
+    """Index of the first point in each occupied cell of side ``size``."""
+    keys = np.floor((points - origin) / size).astype(np.int64)
+    return np.unique(keys, axis=0, return_index=True)[1]
+
+
+def even_subset(points: np.ndarray, n_keep: int, rng: np.random.Generator) -> np.ndarray:
+    """``n_keep`` of ``points`` (pass several times more), one per voxel."""
+    if n_keep >= len(points):
+        return points
+    shuffled = points[rng.permutation(len(points))]    # so the point kept per cell is random
+    origin = shuffled.min(axis=0)
+    span = float((shuffled.max(axis=0) - origin).max()) or 1.0
+    small, large = span * 1e-6, span                    # small: every point its own cell
+    for _ in range(STEPS):
+        size = np.sqrt(small * large)
+        if len(occupied_cells(shuffled, origin, size)) > n_keep:
+            small = size
+        else:
+            large = size
+    kept = shuffled[occupied_cells(shuffled, origin, small)]
+    if len(kept) < n_keep:                              # duplicates only: top up at random
+        return shuffled[:n_keep]
+    return kept[rng.choice(len(kept), size=n_keep, replace=False)]

@@ -1,0 +1,80 @@
+"""Outliers of the input: points far from the surface the rest of the scan describes.
+
+Scanners return stray points (specular highlights, mixed pixels at
+silhouettes). Left in, they poison every later step: they are labelled
+"sharp" (their normals are noise), they enter target subsets, so the network
+learns to put points near them, and :mod:`selfsample.strays` then keeps
+those points, since the outliers support them. Classical pipelines
+(CGAL's, the benchmark's baselines) remove them first; so does this
+engine, before labelling and training.
+
+The test is local, so it does not mistake a sparse region for outliers
+(sparse mode exists for those): a point's mean distance to its ``k``
+nearest neighbours is compared with the median of the same quantity over
+those neighbours,
+
+    ratio(x) = dbar_k(x) / median_{y in N_k(x)} dbar_k(y),
+
+and points with ``ratio > max_ratio`` are outliers. On an evenly or
+smoothly unevenly sampled surface the ratio stays near 1; a point off the
+surface has surface points as neighbours, whose own spacing is small, so
+its ratio grows with its distance from the surface. A global threshold
+alone (CGAL's "2x the average spacing") would instead remove the sparse end
+of a scan whose density varies 10x.
+
+Outliers far out in empty space have each other as neighbours, and their
+local ratio is near 1 too, so a second, global test catches them: a mean
+neighbour distance above ``GLOBAL_RATIO`` times the cloud's median. 8x the
+median spacing is 64x the median density, a far wider spread than any
+scan's (spot at 10x density fall-off spans about 3x in spacing).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+K = 16
+MAX_RATIO = 2.5
+GLOBAL_RATIO = 8.0
+#: Never remove more than this share: a cloud where "most points are
+#: outliers" is a cloud the test does not understand, not a cloud to empty.
+MAX_SHARE = 0.2
+
+
+def outlier_ratio(points: np.ndarray, k: int = K) -> np.ndarray:
+    """(N,) the larger of each point's local ratio (its mean k-NN distance
+    over the median of its neighbours') and its global ratio (over the
+    cloud's median) scaled so that ``GLOBAL_RATIO`` maps to ``MAX_RATIO``."""
+    k = min(k, len(points) - 1)
+    dist, idx = cKDTree(points).query(points, k=k + 1, workers=-1)
+    mean_d = dist[:, 1:].mean(axis=1)
+    local = mean_d / np.maximum(np.median(mean_d[idx[:, 1:]], axis=1), 1e-12)
+    overall = mean_d / max(float(np.median(mean_d)), 1e-12) * (MAX_RATIO / GLOBAL_RATIO)
+    return np.maximum(local, overall)
+
+
+def inlier_mask(points: np.ndarray, k: int = K, max_ratio: float = MAX_RATIO) -> np.ndarray:
+    """(N,) bool, True for the points to keep (at least ``1 - MAX_SHARE`` of them)."""
+    n = len(points)
+    if n <= k + 1:
+        return np.ones(n, dtype=bool)
+    ratio = outlier_ratio(points, k)
+    keep = ratio <= max_ratio
+    floor = int(np.ceil((1.0 - MAX_SHARE) * n))
+    if keep.sum() < floor:
+        keep = np.zeros(n, dtype=bool)
+        keep[np.argsort(ratio, kind="stable")[:floor]] = True
+    return keep
+
+
+def drop_outliers(points: np.ndarray, n_min: int) -> np.ndarray:
+    """``points`` without their outliers, but never fewer than ``n_min`` of
+    them: if too many fail the test, the least isolated of those fill up."""
+    if len(points) <= K + 1:
+        return points
+    ratio = outlier_ratio(points)
+    keep = ratio <= MAX_RATIO
+    if keep.sum() >= n_min:
+        return points[keep]
+    return points[np.argsort(ratio, kind="stable")[:n_min]]
