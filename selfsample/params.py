@@ -15,7 +15,11 @@ Where the defaults come from (see ``../shared/reference/NOTES.md``):
 
 Learning rates, subset sizes and batch sizes are scaled for the CPU-first
 network in :mod:`selfsample.network` and were tuned with the benchmarks in
-``benchmarks/`` (see the README's figures), not copied from the demos.
+``benchmarks/`` (see the README's figures), not copied from the demos. The
+post-processing defaults (outlier removal, the bilateral post-filter in
+denoise mode only, density evening in sparse mode, plain Chamfer, the cosine
+schedule) were chosen on the learning curves of
+``benchmarks/quality/curve.py`` (``benchmarks/quality/CURVES.md``).
 """
 
 from __future__ import annotations
