@@ -170,7 +170,7 @@ def check_writable(path: Path) -> None:
     train for its whole budget and then lose the result)."""
     import os
 
-    folder = path.parent if str(path.parent) else Path(".")
+    folder = path.parent                             # Path("o.ply").parent is Path(".")
     if not folder.is_dir():
         raise CliError(f"cannot write {path}: folder {folder} does not exist")
     if path.is_dir():

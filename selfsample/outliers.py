@@ -15,7 +15,7 @@ those neighbours,
 
     ratio(x) = dbar_k(x) / median_{y in N_k(x)} dbar_k(y),
 
-and points with ``ratio > max_ratio`` are outliers. On an evenly or
+and points with ``ratio > MAX_RATIO`` are outliers. On an evenly or
 smoothly unevenly sampled surface the ratio stays near 1; a point off the
 surface has surface points as neighbours, whose own spacing is small, so
 its ratio grows with its distance from the surface. A global threshold
@@ -54,18 +54,22 @@ def outlier_ratio(points: np.ndarray, k: int = K) -> np.ndarray:
     return np.maximum(local, overall)
 
 
-def inlier_mask(points: np.ndarray, k: int = K, max_ratio: float = MAX_RATIO) -> np.ndarray:
+def _kept(ratio: np.ndarray, n_min: int) -> np.ndarray:
+    """(N,) bool: the points that pass the test, or, when fewer than ``n_min``
+    do, the ``n_min`` least isolated ones."""
+    keep = ratio <= MAX_RATIO
+    if keep.sum() < n_min:
+        keep = np.zeros(len(ratio), dtype=bool)
+        keep[np.argsort(ratio, kind="stable")[:n_min]] = True
+    return keep
+
+
+def inlier_mask(points: np.ndarray, k: int = K) -> np.ndarray:
     """(N,) bool, True for the points to keep (at least ``1 - MAX_SHARE`` of them)."""
     n = len(points)
     if n <= k + 1:
         return np.ones(n, dtype=bool)
-    ratio = outlier_ratio(points, k)
-    keep = ratio <= max_ratio
-    floor = int(np.ceil((1.0 - MAX_SHARE) * n))
-    if keep.sum() < floor:
-        keep = np.zeros(n, dtype=bool)
-        keep[np.argsort(ratio, kind="stable")[:floor]] = True
-    return keep
+    return _kept(outlier_ratio(points, k), int(np.ceil((1.0 - MAX_SHARE) * n)))
 
 
 def drop_outliers(points: np.ndarray, n_min: int) -> np.ndarray:
@@ -73,8 +77,4 @@ def drop_outliers(points: np.ndarray, n_min: int) -> np.ndarray:
     them: if too many fail the test, the least isolated of those fill up."""
     if len(points) <= K + 1:
         return points
-    ratio = outlier_ratio(points)
-    keep = ratio <= MAX_RATIO
-    if keep.sum() >= n_min:
-        return points[keep]
-    return points[np.argsort(ratio, kind="stable")[:n_min]]
+    return points[_kept(outlier_ratio(points), n_min)]

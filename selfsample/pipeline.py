@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 import torch
@@ -95,9 +95,7 @@ class Prepared:
 
     def full_labels(self) -> np.ndarray:
         """Labels over the whole input (outliers are never positives)."""
-        out = np.zeros(len(self.inliers), dtype=bool)
-        out[self.inliers] = self.labels
-        return out
+        return _on_input(self.inliers, self.labels)
 
     def sampler(self, rng: np.random.Generator) -> SubsetSampler:
         """A sampler built like the training one (synthesis draws its subsets with it)."""
@@ -106,16 +104,27 @@ class Prepared:
                              rng, n_points=len(self.unit), target_size=self.target_size)
 
 
+def inliers_and_labels(unit: np.ndarray, p: JobParams) -> tuple[np.ndarray, np.ndarray]:
+    """(n,) inlier mask of the unit-frame input, and the inliers' labels."""
+    inliers = inlier_mask(unit) if p.remove_outliers else np.ones(len(unit), dtype=bool)
+    n = int(inliers.sum())
+    labels = (np.zeros(n, dtype=bool) if p.mode is Mode.denoise
+              else label_points(unit[inliers], p.mode, p.k, p.seed))
+    return inliers, labels
+
+
 def label_cloud(cloud: PointCloud, params: JobParams) -> np.ndarray:
     """The input's positive/negative labels, as the sampler will balance them
     (outliers, which never reach the sampler, are negatives)."""
-    p = params.resolved()
-    unit = fit_frame(cloud.points).to_unit(cloud.points)
-    keep = inlier_mask(unit) if p.remove_outliers else np.ones(len(unit), dtype=bool)
-    labels = np.zeros(len(unit), dtype=bool)
-    if p.mode is not Mode.denoise:
-        labels[keep] = label_points(unit[keep], p.mode, p.k, p.seed)
-    return labels
+    inliers, labels = inliers_and_labels(fit_frame(cloud.points).to_unit(cloud.points), params.resolved())
+    return _on_input(inliers, labels)
+
+
+def _on_input(inliers: np.ndarray, labels: np.ndarray) -> np.ndarray:
+    """The inliers' labels spread over the whole input, outliers negative."""
+    out = np.zeros(len(inliers), dtype=bool)
+    out[inliers] = labels
+    return out
 
 
 def resolve_subset_size(params: JobParams, n_points: int, device: str = "cpu") -> int:
@@ -182,11 +191,9 @@ def prepare(cloud: PointCloud, params: JobParams) -> Prepared:
     device = pick_device(p.device)
     frame = fit_frame(cloud.points)
     unit_all = frame.to_unit(cloud.points)
-    inliers = inlier_mask(unit_all) if p.remove_outliers else np.ones(len(unit_all), dtype=bool)
+    inliers, labels = inliers_and_labels(unit_all, p)
     unit = unit_all[inliers]
     n = len(unit)
-    labels = (np.zeros(n, dtype=bool) if p.mode is Mode.denoise
-              else label_points(unit, p.mode, p.k, p.seed))
     balanced = p.mode is not Mode.denoise and MIN_POSITIVES <= labels.sum() <= n - MIN_POSITIVES
     if balanced and p.mode is Mode.sparse and params.p_target is None:
         share = sparse_target_share(unit, labels, p.k)
@@ -208,7 +215,7 @@ def synthesise_output(
     *,
     autocast: bool = False,
     input_points: np.ndarray | None = None,
-    on_chunk=None,
+    on_chunk: Callable[[int, int], None] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """``n_out`` consolidated points (input coordinates) and their normals.
 

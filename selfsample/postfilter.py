@@ -4,7 +4,9 @@ The paper measures its sharp-region normals (Table 2) after applying
 bilateral filtering to the consolidated output; the learned part
 redistributes points (towards edges, into sparse regions, onto the surface
 under the noise) and a bilateral projection then removes the residual
-jitter of the synthesised points without rounding the edges. This module
+jitter of the synthesised points. Near sharp edges it projects onto a
+slightly rounded surface (measured: fewer edge samples covered), which is
+why sharp mode leaves it off by default (:mod:`selfsample.params`). This module
 is that step, through CGAL's ``bilateral_smooth_point_set`` (Huang et al.
 2013, the implementation the benchmark's baselines use), preceded by
 CGAL's jet normals oriented over a minimum spanning tree, which it needs.

@@ -25,6 +25,7 @@ the classical baselines (CGAL, seconds each) are computed once per case.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import importlib
 import json
 import os
@@ -120,7 +121,7 @@ def run_curve(case: cases_mod.Case, truth, overrides: dict[str, Any], budget: fl
     prep = prepare(PointCloud(points=case.points.copy(), normals=None), params)
     prep_seconds = time.perf_counter() - t0
     trainer = make_trainer(prep)
-    raw_prep = type(prep)(**{**prep.__dict__, "params": prep.params.model_copy(update={"post_filter": "none"})})
+    raw_prep = dataclasses.replace(prep, params=prep.params.model_copy(update={"post_filter": "none"}))
     own = prep.params.post_filter, prep.params.post_filter_passes
     points: list[dict[str, Any]] = []
     final: dict[str, Any] = {}
@@ -131,14 +132,15 @@ def run_curve(case: cases_mod.Case, truth, overrides: dict[str, Any], budget: fl
         raw, _ = synthesise_output(raw_prep, model, case.target_points, autocast=tr.use_autocast)
         final["synth_seconds"] = time.perf_counter() - t
         row: dict[str, Any] = {"t": elapsed, "iteration": tr.iteration, "series": {}}
-        passes = sorted(set(post_passes) | ({own[1]} if own[0] == "bilateral" else {0}))
-        for k in passes:
+        own_passes = own[1] if own[0] == "bilateral" else 0
+        for k in sorted(set(post_passes) | {own_passes}):
+            t_post = time.perf_counter()
             pts = raw if k == 0 else bilateral_filter(raw, k)[0]
+            if k == own_passes:         # the pipeline's own output: keep it, and its cost
+                final["points"] = pts
+                final["synth_seconds"] += time.perf_counter() - t_post
             row["series"]["none" if k == 0 else f"bilateral{k}"] = scores(case, truth, pts, input_iqr)
-        row["series"]["default"] = row["series"]["none" if own[0] == "none" else f"bilateral{own[1]}"]
-        t_post = time.perf_counter()
-        final["points"] = raw if own[0] == "none" else bilateral_filter(raw, own[1])[0]
-        final["synth_seconds"] += time.perf_counter() - t_post
+        row["series"]["default"] = row["series"]["none" if own_passes == 0 else f"bilateral{own_passes}"]
         points.append(row)
         main = row["series"]["default"]
         log(f"  t={elapsed:.0f}s it={tr.iteration} " + " ".join(
