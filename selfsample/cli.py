@@ -205,7 +205,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("input", help="input scan (.ply, .xyz, .txt, .pts, .csv)")
     p.add_argument("-o", "--output", required=True, help="output file; .ply or .xyz picks the format")
     p.add_argument("--ascii", action="store_true", help="write ascii PLY instead of binary")
-    add_job_options(p, exclude=frozenset({"label"}))
+    add_job_options(p, exclude=frozenset({"label", "callback_url"}))  # service-only parameters
     p.set_defaults(func=cmd_consolidate)
 
     p = sub.add_parser("labels", help="write the input with the positive/negative labels the sampler balances")

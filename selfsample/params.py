@@ -27,7 +27,9 @@ from __future__ import annotations
 from enum import Enum
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from urllib.parse import urlsplit
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 
 class Mode(str, Enum):
@@ -145,6 +147,34 @@ class JobParams(BaseModel):
     seed: int = Field(0, ge=0, le=2**32 - 1, description="random seed; same seed, same result")
     device: DeviceName = Field("auto", description="auto (cuda when present), cpu or cuda")
     label: str | None = Field(None, max_length=200, description="free text shown in job lists")
+    callback_url: str | None = Field(
+        None, max_length=2000,
+        description="http(s) URL the service POSTs a signed JSON notice to when the job ends "
+        "(the engine ignores it; the server must allow its host)",
+    )
+
+    @field_validator("callback_url")
+    @classmethod
+    def _check_callback_url(cls, value: str | None) -> str | None:
+        """Only the URL's shape: which hosts may be called is the deployment's
+        choice (``SELFSAMPLE_WEBHOOK_ALLOWED_HOSTS``), checked where the settings are."""
+        if value is None:
+            return None
+        if any(c.isspace() or not c.isprintable() for c in value):
+            raise ValueError("callback_url must not contain spaces or control characters")
+        try:
+            parts = urlsplit(value)
+            parts.port  # noqa: B018 -- raises ValueError for a port that is not a number in range
+        except ValueError as exc:
+            raise ValueError(f"callback_url is not a valid URL ({exc})") from None
+        if parts.scheme.lower() not in ("http", "https"):
+            raise ValueError("callback_url must be an http:// or https:// URL")
+        if not parts.hostname:
+            raise ValueError("callback_url must name a host")
+        if parts.username is not None or parts.password is not None:
+            raise ValueError("callback_url must not carry credentials (user:password@); "
+                             "deliveries are signed instead")
+        return value
 
     @model_validator(mode="after")
     def _check_fractions(self) -> "JobParams":

@@ -33,6 +33,7 @@ AUTO_TEXT = {
     "points": "4x the input",
     "subset_size": "from the input size",
     "label": "none",
+    "callback_url": "none",
 }
 
 

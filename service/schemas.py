@@ -59,6 +59,20 @@ class LogEntry(BaseModel):
     message: str | None = None
 
 
+class WebhookAttempt(BaseModel):
+    at: datetime
+    status_code: int | None = Field(None, description="the receiver's HTTP status (none: no answer)")
+    error: str | None = Field(None, description="why this try did not deliver (none: delivered)")
+    seconds: float = 0.0
+
+
+class WebhookStatus(BaseModel):
+    status: str = Field(description="delivering, retrying, delivered, failed (gave up) or refused (not sent)")
+    delivery_id: str = Field(description="the same in every try's body, for receivers to drop duplicates")
+    error: str | None = Field(None, description="why it was not sent, when refused")
+    attempts: list[WebhookAttempt] = Field(default_factory=list)
+
+
 class JobLinks(BaseModel):
     self: str
     events: str
@@ -88,6 +102,7 @@ class JobView(BaseModel):
     attempts: int = Field(0, description="times a worker started this job")
     resumed_from: int | None = None
     log: list[LogEntry] = Field(default_factory=list)
+    webhook: WebhookStatus | None = Field(None, description="the completion webhook to callback_url, once the job ended")
     links: JobLinks
 
 
@@ -162,5 +177,13 @@ def job_view(record: JobRecord) -> JobView:
         attempts=record.attempts,
         resumed_from=record.resumed_from,
         log=[LogEntry(at=_time(e["at"]), state=e["state"], message=e.get("message")) for e in record.log],
+        webhook=_webhook(record.webhook),
         links=job_links(record.id),
     )
+
+
+def _webhook(raw: dict[str, Any] | None) -> WebhookStatus | None:
+    if not raw:
+        return None
+    attempts = [WebhookAttempt(**{**a, "at": _time(a["at"])}) for a in raw.get("attempts", [])]
+    return WebhookStatus(**{**raw, "attempts": attempts})

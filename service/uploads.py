@@ -31,6 +31,7 @@ from python_multipart.multipart import MultipartParser, parse_options_header
 from selfsample.io import PointCloud, ScanError, read_scan, scan_format
 from selfsample.params import JobParams
 
+from worker import webhooks
 from worker.settings import Settings
 from worker.storage import DISK_FULL_ERRNOS
 
@@ -308,6 +309,10 @@ def check_upload(staged: StagedUpload, settings: Settings) -> CheckedUpload:
             [_error("points", f"at most {settings.max_output_points} output points on this server")],
             "params",
         )
+    if params.callback_url is not None:
+        refused = webhooks.refusal(params.callback_url, settings)
+        if refused:
+            raise UploadRejected(422, [_error("callback_url", refused)], "params")
     try:
         fmt = scan_format(staged.filename or "", fmt_given)
         cloud = read_scan(staged.path, fmt=fmt, max_points=settings.max_points)

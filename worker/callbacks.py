@@ -18,6 +18,7 @@ from typing import Any
 from redis import Redis
 from rq.job import Job
 
+from worker import webhooks
 from worker.records import ACTIVE_STATES, JobRecords, JobState
 from worker.settings import get_settings
 
@@ -46,6 +47,7 @@ def record_worker_loss(conn: Redis, job: Job, reason: str) -> None:
         records.transition(
             job.id, JobState.failed, allowed_from=ACTIVE_STATES, message=error, error=error
         )
+        webhooks.notify(records, job.id, settings)
     log.warning("job %s: %s", job.id, reason)
 
 
@@ -59,5 +61,6 @@ def on_job_failure(job: Job, connection: Redis, exc_type: Any, exc_value: Any, t
         error = f"the job ran longer than the service's limit of {settings.job_timeout} s and was stopped"
         records = JobRecords(connection, settings.redis_prefix)
         records.transition(job.id, JobState.failed, allowed_from=ACTIVE_STATES, message=error, error=error)
+        webhooks.notify(records, job.id, settings)
     else:
         record_worker_loss(connection, job, f"the job raised {name}: {exc_value}")

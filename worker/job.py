@@ -38,6 +38,7 @@ from worker.progress import JobReporter, progress_dict
 from worker.records import ACTIVE_STATES, JobRecord, JobRecords, JobState
 from worker.settings import Settings, get_settings
 from worker.storage import Storage, StorageFull, open_storage
+from worker import webhooks
 
 log = logging.getLogger(__name__)
 
@@ -217,11 +218,13 @@ class JobRun:
         for delay in FINISH_RETRY_DELAYS:
             try:
                 self.records.transition(self.job_id, state, allowed_from=ACTIVE_STATES, message=message, **fields)
-                return
+                break
             except RedisError:  # the outcome is in storage; wait for Redis rather than lose it
                 log.warning("job %s: Redis unreachable, recording %s again in %s s", self.job_id, state.value, delay)
                 time.sleep(delay)
-        self.records.transition(self.job_id, state, allowed_from=ACTIVE_STATES, message=message, **fields)
+        else:
+            self.records.transition(self.job_id, state, allowed_from=ACTIVE_STATES, message=message, **fields)
+        webhooks.notify(self.records, self.job_id, self.settings)  # the horse waits for it (worker.rqworker)
 
 
 def describe_failure(exc: Exception, settings: Settings) -> str:

@@ -70,6 +70,7 @@ class JobRecord(BaseModel):
     attempts: int = 0
     worker: str | None = None
     resumed_from: int | None = None
+    webhook: dict[str, Any] | None = Field(None, description="the completion webhook's tries (see worker.webhooks)")
     fingerprint: str | None = None
     owner: str | None = Field(None, description="the submitting API key's id (see service.auth.key_id)")
     log: list[dict[str, Any]] = Field(default_factory=list)

@@ -90,6 +90,17 @@ class Worker(SpawnWorker):
         except (RedisConnectionError, RedisTimeoutError) as exc:
             self.log.warning("Worker %s: heartbeat for job %s missed, Redis unreachable (%s)", self.name, job.id, exc)
 
+    def perform_job(self, job: Job, queue: Any, execution: Any) -> bool:
+        """Run the job (in the work horse), then give its webhook deliveries up to their
+        budget: the horse ends with ``os._exit``, which would cut a delivery off. RQ has
+        recorded the job as finished by then; only the next dequeue waits."""
+        try:
+            return super().perform_job(job, queue, execution)
+        finally:
+            from worker import webhooks
+
+            webhooks.wait_for_deliveries(get_settings().webhook_budget() + 1)
+
     def handle_work_horse_killed(self, job: Job, retpid: int, ret_val: int, rusage: Any) -> None:
         """The horse died under a live parent (OOM killer, a signal): say so in the record."""
         super().handle_work_horse_killed(job, retpid, ret_val, rusage)

@@ -12,7 +12,7 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import Field, field_validator
+from pydantic import Field, SecretStr, field_validator, model_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 
@@ -88,13 +88,38 @@ class Settings(BaseSettings):
     idempotency_ttl: int = Field(
         24 * 3600, ge=1, description="seconds an Idempotency-Key maps to its job"
     )
+    webhook_allowed_hosts: Annotated[list[str], NoDecode] = Field(
+        default_factory=list,
+        description="hosts a job's callback_url may name, comma separated: `station.lab`, "
+        "`*.lab.example` (any subdomain), `*` (any host); empty: webhooks off",
+    )
+    webhook_secret: SecretStr | None = Field(
+        None, description="HMAC-SHA256 key that signs webhook deliveries (at least 16 characters)"
+    )
+    webhook_attempts: int = Field(4, ge=1, le=10, description="tries per webhook delivery")
+    webhook_timeout: float = Field(
+        5.0, gt=0, le=60, description="seconds each step of a webhook try (connect, send, answer) may take"
+    )
+    webhook_backoff: float = Field(
+        1.0, ge=0, le=60, description="seconds before the second try; doubles for each later one"
+    )
 
-    @field_validator("api_keys", "cors_origins", mode="before")
+    @field_validator("api_keys", "cors_origins", "webhook_allowed_hosts", mode="before")
     @classmethod
     def _split_keys(cls, value: object) -> object:
         if isinstance(value, str):
             return [k.strip() for k in value.split(",") if k.strip()]
         return value
+
+    @model_validator(mode="after")
+    def _webhooks_need_a_secret(self) -> "Settings":
+        """Refuse at start-up, in every process, to send webhooks nobody can verify."""
+        if self.webhook_allowed_hosts:
+            secret = self.webhook_secret.get_secret_value() if self.webhook_secret else ""
+            if len(secret) < 16:
+                raise ValueError("SELFSAMPLE_WEBHOOK_ALLOWED_HOSTS is set, so SELFSAMPLE_WEBHOOK_SECRET "
+                                 "must be set too, to at least 16 characters")
+        return self
 
     @property
     def auth_enabled(self) -> bool:
@@ -107,6 +132,8 @@ class Settings(BaseSettings):
             value = getattr(self, name)
             if value is None:
                 continue
+            if isinstance(value, SecretStr):
+                value = value.get_secret_value()
             if isinstance(value, bool):
                 text = "true" if value else "false"
             elif isinstance(value, list):
@@ -115,6 +142,11 @@ class Settings(BaseSettings):
                 text = str(value)
             env[f"SELFSAMPLE_{name.upper()}"] = text
         return env
+
+    def webhook_budget(self) -> float:
+        """Upper bound, in seconds, on one webhook delivery: every try and every wait between."""
+        waits = sum(self.webhook_backoff * 2**i for i in range(self.webhook_attempts - 1))
+        return self.webhook_attempts * self.webhook_timeout + waits
 
     def abandoned_after(self) -> int:
         """Upper bound, in seconds, between a worker's death and its job being re-queued."""

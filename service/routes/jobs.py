@@ -19,7 +19,7 @@ from selfsample.params import JobParams
 from worker import queue as jobqueue
 from worker.keys import job_key, job_prefix
 from worker.records import ACTIVE_STATES, JobRecord, JobState
-from worker import submission
+from worker import submission, webhooks
 
 from service.auth import require_api_key
 from service.context import Services, services
@@ -365,6 +365,7 @@ def cancel_job(request: Request, job_id: str) -> JobView:
         svc.records.transition(
             job_id, JobState.canceled, allowed_from={JobState.queued}, message="canceled while queued"
         )
+        webhooks.notify(svc.records, job_id, svc.settings)  # no worker will see this job
     return job_view(_get(svc, job_id))
 
 

@@ -1,0 +1,38 @@
+"""``callback_url`` in JobParams: its shape is checked here; which hosts may be called is not
+(the deployment's allow-list, checked by the service)."""
+
+from __future__ import annotations
+
+import pytest
+from pydantic import ValidationError
+
+from selfsample.cli import build_parser
+from selfsample.params import JobParams
+
+
+@pytest.mark.parametrize("url", ["http://127.0.0.1:8080/hook", "https://station-7.lab/jobs/done?site=3",
+                                 "http://[::1]:9000/"])
+def test_http_and_https_urls_are_accepted_unchanged(url):
+    assert JobParams(callback_url=url).callback_url == url
+
+
+@pytest.mark.parametrize("url, reason", [
+    ("ftp://station/hook", "http:// or https://"),
+    ("file:///etc/passwd", "http:// or https://"),
+    ("station-7.lab/hook", "http:// or https://"),
+    ("http:///hook", "must name a host"),
+    ("https://user:pw@station/hook", "credentials"),
+    ("http://station:99999/", "not a valid URL"),
+    ("http://station/a b", "spaces or control characters"),
+    ("http://station/\r\nX-Injected: 1", "spaces or control characters"),
+])
+def test_other_urls_are_refused_with_a_reason(url, reason):
+    with pytest.raises(ValidationError, match=reason):
+        JobParams(callback_url=url)
+
+
+def test_callback_url_is_a_submit_option_but_not_a_consolidate_one():
+    submit = build_parser().parse_args(["submit", "scan.ply", "--callback-url", "http://station/hook"])
+    assert submit.callback_url == "http://station/hook"
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["consolidate", "scan.ply", "-o", "out.ply", "--callback-url", "http://s/"])
