@@ -1,8 +1,8 @@
-"""The ``selfsample`` command line: consolidate, labels, serve, submit.
+"""The ``selfsample`` command line: consolidate, labels, serve, submit, gc.
 
-``consolidate`` and ``labels`` run the engine in-process. ``serve`` and
-``submit`` belong to the service and are imported only when asked for,
-so the engine never depends on HTTP or Redis.
+``consolidate`` and ``labels`` run the engine in-process. ``serve``,
+``submit`` and ``gc`` belong to the service and are imported only when asked
+for, so the engine never depends on HTTP or Redis.
 
 Job options are generated from :class:`selfsample.params.JobParams`, the
 same model the API and the worker validate with, so a flag, a form field
@@ -221,18 +221,20 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _add_service_commands(sub) -> None:
-    """serve and submit live in the service package; load them lazily."""
+    """serve, submit and gc live in the service and worker packages; load them lazily."""
     try:
         from service.serve import add_serve_parser
         from service.client import add_submit_parser
+        from worker.gc_command import add_gc_parser
     except ImportError as exc:  # engine installed without the service
         missing = str(exc)
-        for name in ("serve", "submit"):
+        for name in ("serve", "submit", "gc"):
             p = sub.add_parser(name, help=f"(unavailable: {missing})")
             p.set_defaults(func=lambda args, m=missing: _unavailable(m))
         return
     add_serve_parser(sub)
     add_submit_parser(sub)
+    add_gc_parser(sub)
 
 
 def _unavailable(reason: str) -> int:

@@ -65,6 +65,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         removed = sweep_stale_uploads(svc.staging_dir)
         if removed:
             log.warning("removed %d half-received upload(s) left by an API process that died", removed)
+        _index_owners(svc)
         yield
         await svc.aredis.aclose()
         svc.redis.close()
@@ -125,6 +126,17 @@ def _services(settings: Settings) -> Services:
         storage=open_storage(settings.storage_url),
         metrics=metrics,
     )
+
+
+def _index_owners(svc: Services) -> None:
+    """Index the jobs of a Redis from before per-owner lists (once; a no-op after)."""
+    try:
+        indexed = svc.records.index_owners()
+    except (RedisConnectionError, RedisTimeoutError) as exc:
+        log.warning("could not check the per-owner job index (Redis unreachable: %s); next start retries", exc)
+        return
+    if indexed:
+        log.info("indexed %d existing job(s) by owner", indexed)
 
 
 def _mount_dashboard(app: FastAPI) -> None:

@@ -6,16 +6,22 @@ match), so response timing does not leak how much of a guess was right. A
 key's identity elsewhere (idempotency namespaces, logs) is a short hash,
 never the key itself.
 
+Keys in ``SELFSAMPLE_ADMIN_KEYS`` are valid too, and make their caller an
+operator: one that sees and manages every key's jobs (see
+:mod:`service.tenancy`); every other key sees only the jobs it created.
+
 Without keys the API refuses to start unless ``allow_anonymous`` is set:
 the single-machine ``selfsample serve`` sets it and says so at start-up.
+Then every caller is ``anonymous``, and sees every job.
 """
 
 from __future__ import annotations
 
 import hashlib
 import hmac
+from dataclasses import dataclass
 
-from fastapi import HTTPException, Request, Security
+from fastapi import Depends, HTTPException, Request, Security
 from fastapi.security import APIKeyHeader
 
 HEADER = "X-API-Key"
@@ -38,15 +44,36 @@ def matches_any(candidate: str, keys: list[str]) -> bool:
     return found
 
 
-def require_api_key(request: Request, key: str | None = Security(_scheme)) -> str:
-    """Dependency for the /v1 routes; returns the caller's identity."""
+@dataclass(frozen=True)
+class Caller:
+    """Who sent a request: the key's id (never the key), and whether it is an operator's."""
+
+    id: str
+    admin: bool = False
+
+    @property
+    def sees_all(self) -> bool:
+        """Operators, and everyone on a server without keys, see every job."""
+        return self.admin or self.id == ANONYMOUS
+
+
+def require_caller(request: Request, key: str | None = Security(_scheme)) -> Caller:
+    """Dependency for the /v1 routes: the caller, or 401."""
     settings = request.app.state.settings
     if not settings.auth_enabled:
-        return ANONYMOUS
-    if not key or not matches_any(key, settings.api_keys):
+        return Caller(ANONYMOUS)
+    # both lists are always compared in full: timing says nothing about which matched
+    admin = bool(key) and matches_any(key, settings.admin_keys)
+    valid = bool(key) and matches_any(key, settings.api_keys)
+    if not (admin or valid):
         raise HTTPException(
             status_code=401,
             detail=f"missing or invalid API key: send a valid key in the {HEADER} header",
             headers={"WWW-Authenticate": HEADER},
         )
-    return key_id(key)
+    return Caller(key_id(key), admin=admin)
+
+
+def require_api_key(caller: Caller = Depends(require_caller)) -> str:
+    """The caller's identity alone (idempotency namespaces, per-key limits, job owners)."""
+    return caller.id

@@ -7,7 +7,7 @@ by :func:`job_view`; storage keys and other internals stay out of it.
 from __future__ import annotations
 
 from datetime import datetime, timezone
-from typing import Any
+from typing import Any, Literal
 
 from pydantic import BaseModel, Field
 
@@ -75,6 +75,7 @@ class JobView(BaseModel):
     id: str
     state: JobState
     label: str | None = None
+    owner: str | None = Field(None, description="id of the API key that submitted the job (a hash, never the key)")
     created_at: datetime
     updated_at: datetime
     started_at: datetime | None = None
@@ -97,6 +98,9 @@ class JobList(BaseModel):
     offset: int
     limit: int
     next_offset: int | None
+    scope: Literal["own", "all"] = Field(
+        "own", description="own: the caller's jobs; all: every key's (an operator key, or a server without keys)"
+    )
 
 
 class Info(BaseModel):
@@ -149,6 +153,7 @@ def job_view(record: JobRecord) -> JobView:
         id=record.id,
         state=record.state,
         label=record.label,
+        owner=record.owner,
         created_at=_time(record.created_at),
         updated_at=_time(record.updated_at),
         started_at=_time(record.started_at),

@@ -3,9 +3,10 @@
 RQ forgets a job once its result TTL passes; a station's job list and an
 operator's history must not. So each job has its own hash, written by the
 API (creation, cancel requests) and by the worker (state, progress, result),
-that never expires, plus sorted sets that index jobs by creation time, one
-for all jobs and one per state, so the list is newest-first and filterable
-without scanning.
+that stays until the job is deleted (or expired by :mod:`worker.retention`),
+plus sorted sets that index jobs by creation time, one for all jobs, one per
+state and one per owner (the submitting key's id), so a caller's list is
+newest-first and filterable without scanning anyone else's jobs.
 
 Every hash field holds JSON. State changes go through :meth:`JobRecords.transition`,
 a WATCH/MULTI transaction that only moves a job along allowed edges, so a
@@ -150,6 +151,10 @@ class JobRecords:
     def state_key(self, state: JobState) -> str:
         return f"{self.prefix}:jobs:state:{state.value}"
 
+    def owner_key(self, owner: str) -> str:
+        """The jobs one owner (an API key's id, or ``anonymous``) created."""
+        return f"{self.prefix}:jobs:owner:{owner}"
+
     def events_key(self, job_id: str) -> str:
         """A Redis stream of the job's changes, in order: what the SSE endpoint follows."""
         return f"{self.prefix}:job:{job_id}:events"
@@ -183,6 +188,8 @@ class JobRecords:
             pipe.hset(self.key(job_id), mapping=_encode(record.model_dump(mode="json")))
             pipe.zadd(self.index_key, {job_id: now})
             pipe.zadd(self.state_key(JobState.queued), {job_id: now})
+            if owner is not None:
+                pipe.zadd(self.owner_key(owner), {job_id: now})
             self._add_event(pipe, job_id, "state", {"state": "queued", "message": "submitted"})
             pipe.execute()
         return record
@@ -196,29 +203,79 @@ class JobRecords:
     def exists(self, job_id: str) -> bool:
         return bool(self.conn.exists(self.key(job_id)))
 
+    def owner_of(self, job_id: str) -> tuple[bool, str | None]:
+        """Whether the job exists, and its owner: one small read, for access checks."""
+        found, owner = self.conn.hmget(self.key(job_id), ["id", "owner"])
+        if found is None:
+            return False, None
+        return True, None if owner is None else json.loads(owner)
+
     def seq(self, job_id: str) -> int | None:
         raw = self.conn.hget(self.key(job_id), "seq")
         return None if raw is None else int(raw)
 
     def list(
-        self, states: Iterable[JobState] | None = None, offset: int = 0, limit: int = 50
+        self,
+        states: Iterable[JobState] | None = None,
+        offset: int = 0,
+        limit: int = 50,
+        owner: str | None = None,
     ) -> tuple[list[JobRecord], int]:
-        """Newest first; returns one page and the total number that match."""
-        wanted = sorted(set(states or ()), key=lambda s: s.value)
-        if not wanted:
-            index = self.index_key
-        elif len(wanted) == 1:
-            index = self.state_key(wanted[0])
-        else:
-            index = f"{self.prefix}:tmp:union:{'+'.join(s.value for s in wanted)}"
-            with self.conn.pipeline() as pipe:
-                pipe.zunionstore(index, [self.state_key(s) for s in wanted], aggregate="MAX")
-                pipe.expire(index, 5)
-                pipe.execute()
+        """Newest first; returns one page and the total number that match.
+
+        ``owner`` narrows the list to one owner's jobs (None: everyone's).
+        """
+        index = self._list_index(sorted(set(states or ()), key=lambda s: s.value), owner)
         total = int(self.conn.zcard(index))
         ids = self.conn.zrevrange(index, offset, offset + limit - 1) if limit > 0 else []
         records = [r for r in (self.get(_text(i)) for i in ids) if r is not None]
         return records, total
+
+    def _list_index(self, wanted: list[JobState], owner: str | None) -> str:
+        """The sorted set holding exactly the jobs asked for: an index itself, or a
+        short-lived union (several states) and intersection (one owner's) of them."""
+        if owner is None and not wanted:
+            return self.index_key
+        if owner is None and len(wanted) == 1:
+            return self.state_key(wanted[0])
+        if not wanted:
+            return self.owner_key(owner)
+        index = f"{self.prefix}:tmp:list:{owner or '*'}:{'+'.join(s.value for s in wanted)}"
+        with self.conn.pipeline() as pipe:  # MULTI: a concurrent twin computes the same set
+            if len(wanted) == 1:
+                by_state = self.state_key(wanted[0])
+            else:
+                pipe.zunionstore(index, [self.state_key(s) for s in wanted], aggregate="MAX")
+                by_state = index
+            if owner is not None:
+                pipe.zinterstore(index, [by_state, self.owner_key(owner)], aggregate="MAX")
+            pipe.expire(index, 5)
+            pipe.execute()
+        return index
+
+    def index_owners(self, batch: int = 1000) -> int:
+        """Add every job to its owner's index, once per Redis (records from before
+        that index existed); returns how many were looked at. Idempotent and safe
+        to run from several API processes at once."""
+        done = f"{self.prefix}:jobs:owner-index"
+        if self.conn.exists(done):
+            return 0
+        seen = 0
+        start = 0
+        while ids_scores := self.conn.zrange(self.index_key, start, start + batch - 1, withscores=True):
+            start += len(ids_scores)
+            with self.conn.pipeline(transaction=False) as pipe:
+                for job_id, _ in ids_scores:
+                    pipe.hget(self.key(_text(job_id)), "owner")
+                owners = pipe.execute()
+            with self.conn.pipeline(transaction=False) as pipe:
+                for (job_id, created), owner in zip(ids_scores, owners):
+                    if owner is not None and json.loads(owner) is not None:
+                        pipe.zadd(self.owner_key(json.loads(owner)), {_text(job_id): created})
+                pipe.execute()
+            seen += len(ids_scores)
+        self.conn.set(done, "1")
+        return seen
 
     def count_by_state(self) -> dict[str, int]:
         with self.conn.pipeline() as pipe:
@@ -312,6 +369,7 @@ class JobRecords:
         with self.conn.pipeline() as pipe:
             if owner is not None and json.loads(owner) is not None:
                 pipe.zrem(self._slots_key(json.loads(owner)), job_id)
+                pipe.zrem(self.owner_key(json.loads(owner)), job_id)
             pipe.delete(self.key(job_id), self.events_key(job_id))
             pipe.zrem(self.index_key, job_id)
             for state in JobState:

@@ -22,6 +22,10 @@ Why a subclass rather than RQ's defaults:
   The abandoned job is retried (it was enqueued with ``Retry``) and the next
   worker resumes it from its checkpoint.
 
+* **Retention.** The same maintenance also runs the retention sweep
+  (:func:`worker.retention.periodic_sweep`): one worker of all of them, once
+  per ``gc_interval``, removes finished jobs past ``retention_days``.
+
 Values given on the ``rq worker`` command line that differ from RQ's defaults
 win over the settings.
 """
@@ -68,6 +72,22 @@ class Worker(SpawnWorker):
         kwargs.pop("default_worker_ttl", None)
         super().__init__(*args, **kwargs)
         self.abandoned_grace = settings.abandoned_grace
+
+    def run_maintenance_tasks(self) -> None:
+        """RQ's registry clean-up, then (when it is this worker's turn) the retention sweep."""
+        super().run_maintenance_tasks()
+        from worker.retention import periodic_sweep
+
+        try:
+            report = periodic_sweep(self.connection, get_settings())
+        except Exception:  # Redis or storage trouble: the next turn retries; the worker goes on
+            self.log.exception("Worker %s: retention sweep failed", self.name)
+            return
+        if report is not None and (report.expired or report.failed):
+            self.log.info(
+                "Worker %s: retention removed %d finished job(s), kept %d it could not remove%s",
+                self.name, len(report.expired), len(report.failed), "; more are due" if report.more else "",
+            )
 
     def get_heartbeat_ttl(self, job: Job, working_time: float = 0.0) -> int:
         """How long a running job's heartbeat stays valid: interval + grace, not + 60 s."""

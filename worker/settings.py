@@ -40,6 +40,11 @@ class Settings(BaseSettings):
     api_keys: Annotated[list[str], NoDecode] = Field(
         default_factory=list, description="accepted X-API-Key values, comma separated"
     )
+    admin_keys: Annotated[list[str], NoDecode] = Field(
+        default_factory=list,
+        description="operator X-API-Key values, comma separated: valid keys that see and manage "
+        "every key's jobs (the others see only their own)",
+    )
     allow_anonymous: bool = Field(
         False, description="run the API without keys (single-machine use only)"
     )
@@ -88,8 +93,16 @@ class Settings(BaseSettings):
     idempotency_ttl: int = Field(
         24 * 3600, ge=1, description="seconds an Idempotency-Key maps to its job"
     )
+    retention_days: float = Field(
+        7.0, ge=0, allow_inf_nan=False,
+        description="days a finished job (its record and files) is kept after it finished; "
+        "0: kept until deleted",
+    )
+    gc_interval: int = Field(
+        3600, ge=1, description="seconds between two retention sweeps by the workers"
+    )
 
-    @field_validator("api_keys", "cors_origins", mode="before")
+    @field_validator("api_keys", "admin_keys", "cors_origins", mode="before")
     @classmethod
     def _split_keys(cls, value: object) -> object:
         if isinstance(value, str):
@@ -98,7 +111,7 @@ class Settings(BaseSettings):
 
     @property
     def auth_enabled(self) -> bool:
-        return bool(self.api_keys)
+        return bool(self.api_keys or self.admin_keys)
 
     def to_env(self) -> dict[str, str]:
         """These settings as ``SELFSAMPLE_*`` variables, for processes started from this one."""

@@ -21,8 +21,9 @@ from worker.keys import job_key, job_prefix
 from worker.records import ACTIVE_STATES, JobRecord, JobState
 from worker import submission
 
-from service.auth import require_api_key
+from service.auth import Caller, require_api_key, require_caller
 from service.context import Services, services
+from service.tenancy import job_access, list_owner, no_such_job
 from service.events import job_events
 from service.schemas import JobList, JobView, job_view
 from service.uploads import (
@@ -34,7 +35,8 @@ from service.uploads import (
     receive_upload,
 )
 
-router = APIRouter(prefix="/v1", tags=["jobs"], dependencies=[Depends(require_api_key)])
+# job_access: another key's job is 404, as one that never existed (service/tenancy.py)
+router = APIRouter(prefix="/v1", tags=["jobs"], dependencies=[Depends(require_api_key), Depends(job_access)])
 
 CHUNK = 1024 * 1024
 
@@ -77,15 +79,16 @@ def _upload_body() -> dict[str, Any]:
 
 ERRORS = {
     401: {"description": "missing or invalid API key"},
-    404: {"description": "no such job"},
+    404: {"description": "no such job (or another key's)"},
     409: {"description": "the job is not in a state that allows this"},
+    410: {"description": "the job expired: retention removed it (the reason is in detail)"},
 }
 
 
 def _get(svc: Services, job_id: str) -> JobRecord:
     record = svc.records.get(job_id)
     if record is None:
-        raise HTTPException(404, f"no job {job_id!r}")
+        raise no_such_job(job_id)
     return record
 
 
@@ -230,14 +233,17 @@ def _create(svc: Services, job_id: str, checked: CheckedUpload, fingerprint: str
 @router.get("/jobs", response_model=JobList, responses=ERRORS)
 def list_jobs(
     request: Request,
+    caller: Caller = Depends(require_caller),
     state: list[JobState] | None = Query(None, description="only jobs in these states (repeatable)"),
     limit: int = Query(50, ge=1, le=500),
     offset: int = Query(0, ge=0, le=10**9, description="jobs to skip (Redis ranks are 64-bit)"),
 ) -> JobList:
-    """All jobs, newest first, one page at a time."""
-    records, total = services(request).records.list(state, offset=offset, limit=limit)
+    """The caller's jobs (an operator's: everyone's), newest first, one page at a time."""
+    owner = list_owner(caller)
+    records, total = services(request).records.list(state, offset=offset, limit=limit, owner=owner)
     nxt = offset + limit if offset + limit < total else None
-    return JobList(items=[job_view(r) for r in records], total=total, offset=offset, limit=limit, next_offset=nxt)
+    return JobList(items=[job_view(r) for r in records], total=total, offset=offset, limit=limit, next_offset=nxt,
+                   scope="own" if owner else "all")
 
 
 @router.get("/jobs/{job_id}", response_model=JobView, responses=ERRORS)

@@ -43,6 +43,7 @@ from worker.storage import Storage
 
 from service.auth import require_api_key
 from service.context import Services, services
+from service.tenancy import job_access, no_such_job
 
 MAX_PREVIEW_POINTS = PREVIEW_POINTS
 """The most points one preview holds, whatever the client asks for."""
@@ -53,7 +54,7 @@ MEDIA_TYPE = "application/octet-stream"
 router = APIRouter(
     prefix="/v1",
     tags=["jobs"],
-    dependencies=[Depends(require_api_key)],
+    dependencies=[Depends(require_api_key), Depends(job_access)],  # another key's job: 404
     responses={401: {"description": "missing or invalid API key"}},
 )
 
@@ -185,9 +186,9 @@ def build_preview(storage: Storage, record: JobRecord, which: str, limit: int) -
     response_class=Response,
     responses={
         200: {"content": {MEDIA_TYPE: {}}, "description": "packed float32 xyz, float32 displacement, uint8 label"},
-        404: {"description": "no such job"},
+        404: {"description": "no such job (or another key's)"},
         409: {"description": "the result is asked for before the job succeeded"},
-        410: {"description": "the job's files are gone from storage"},
+        410: {"description": "the job expired, or its files are gone from storage"},
     },
     summary="A bounded preview of the input or result cloud for 3D views",
 )
@@ -201,7 +202,7 @@ def job_preview(
 ) -> Response:
     record = svc.records.get(job_id)
     if record is None:
-        raise HTTPException(404, f"no job {job_id}")
+        raise no_such_job(job_id)
     limit = min(max_points, MAX_PREVIEW_POINTS)
     try:
         body, headers = build_preview(svc.storage, record, which, limit)

@@ -86,3 +86,41 @@ def test_idempotency_key_binds_once_per_caller(records):
 def test_records_have_no_ttl(records):
     job_id = _new(records)
     assert records.conn.ttl(records.key(job_id)) == -1
+
+
+def test_list_narrows_to_one_owner_with_its_own_totals_filters_and_pages(records):
+    mine = []
+    for i in range(6):
+        job_id = _new(records, owner="key-a" if i % 2 == 0 else "key-b")
+        if i % 2 == 0:
+            mine.append(job_id)
+        time.sleep(0.002)
+    records.transition(mine[1], JobState.failed, allowed_from=ACTIVE_STATES, error="x")
+    page, total = records.list(owner="key-a", limit=2)
+    assert total == 3 and [r.id for r in page] == [mine[2], mine[1]]
+    page, _ = records.list(owner="key-a", offset=2, limit=2)
+    assert [r.id for r in page] == [mine[0]]
+    queued, total = records.list([JobState.queued], owner="key-a")
+    assert total == 2 and [r.id for r in queued] == [mine[2], mine[0]]
+    either, total = records.list([JobState.queued, JobState.failed], owner="key-a")
+    assert total == 3 and all(r.owner == "key-a" for r in either)
+    assert records.list(owner="key-c") == ([], 0)
+    assert records.list()[1] == 6
+    records.delete(mine[0])
+    assert records.list(owner="key-a")[1] == 2
+
+
+def test_owner_index_is_built_once_for_records_from_before_it(records):
+    old = _new(records, owner="key-a")
+    records.conn.delete(records.owner_key("key-a"))  # as a Redis written before the index existed
+    assert records.list(owner="key-a")[1] == 0
+    assert records.index_owners() == 1
+    page, total = records.list(owner="key-a")
+    assert total == 1 and page[0].id == old
+    assert records.index_owners() == 0, "a second start does not scan again"
+
+
+def test_owner_of_tells_a_missing_job_from_an_unowned_one(records):
+    assert records.owner_of("nope") == (False, None)
+    assert records.owner_of(_new(records)) == (True, None)
+    assert records.owner_of(_new(records, owner="key-a")) == (True, "key-a")

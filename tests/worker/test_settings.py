@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import pytest
+from pydantic import ValidationError
 from rq import defaults
 from rq.job import Job
 
@@ -17,8 +19,26 @@ def test_settings_read_the_environment_with_comma_separated_keys(monkeypatch):
     assert s.job_timeout == 7200 and s.redis_url == "redis://example:6380/2"
 
 
+def test_admin_keys_are_keys_too_and_enable_auth_alone():
+    s = Settings(admin_keys="op-1, op-2")
+    assert s.admin_keys == ["op-1", "op-2"] and s.api_keys == [] and s.auth_enabled
+
+
+@pytest.mark.parametrize("bad", ["-1", "-0.5", "nan", "inf", "a week"])
+def test_negative_or_non_finite_retention_is_refused_naming_the_setting(bad):
+    with pytest.raises(ValidationError, match="retention_days"):
+        Settings(retention_days=bad)
+
+
+def test_retention_defaults_to_seven_days_and_zero_means_off():
+    assert Settings().retention_days == 7
+    assert Settings(retention_days="0").retention_days == 0
+    assert Settings(retention_days="0.25").retention_days == 0.25
+
+
 def test_to_env_round_trips(monkeypatch, tmp_path):
-    original = Settings(api_keys="k1,k2", redis_url="redis://h:1/0", work_dir=tmp_path, allow_anonymous=True)
+    original = Settings(api_keys="k1,k2", admin_keys="op", redis_url="redis://h:1/0", work_dir=tmp_path,
+                        allow_anonymous=True, retention_days=0.5)
     for name, value in original.to_env().items():
         monkeypatch.setenv(name, value)
     assert Settings() == original

@@ -114,7 +114,8 @@ export function renderJobPage(root, { id, navigate, showError }) {
     // a finished job's last progress event is the synthesis one, without a loss
     const lastEval = chart.history[chart.history.length - 1];
     title.textContent = v.inputName;
-    subtitle.textContent = [v.label, `job ${v.id}`, v.createdAt ? `created ${absoluteTime(v.createdAt)}` : null].filter(Boolean).join(" · ");
+    const owner = v.raw.owner && v.raw.owner !== "anonymous" ? `owner ${v.raw.owner}` : null;
+    subtitle.textContent = [v.label, `job ${v.id}`, v.createdAt ? `created ${absoluteTime(v.createdAt)}` : null, owner].filter(Boolean).join(" · ");
     badgeSlot.replaceChildren(stateBadge(v.state));
     barSlot.replaceChildren(progressBar(v));
     const active = ACTIVE_STATES.includes(v.state);

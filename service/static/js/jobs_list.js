@@ -3,6 +3,10 @@
 // Polling one list request every few seconds is cheaper for the server
 // than one event stream per visible job, and it also picks up jobs other
 // stations submitted. It pauses while the tab is hidden.
+//
+// A station's key lists only its own jobs; an operator key
+// (SELFSAMPLE_ADMIN_KEYS) lists everyone's (`scope: "all"`), and then the
+// table gets an Owner column: the submitting key's id, never the key.
 
 import { api } from "./api.js";
 import {
@@ -40,10 +44,18 @@ function jobItems(body) {
     items: body.items || body.jobs || body.data || [],
     next: body.next_offset ?? body.next_cursor ?? body.next ?? null,
     total: body.total ?? null,
+    scope: body.scope || "own",
   };
 }
 
-function row(job, onOpen) {
+const COLUMNS = ["State", "Input", "Points", "Mode", "Progress", "Elapsed / remaining", "Created"];
+
+// Owners are worth a column only when the list spans several keys' jobs.
+export function showsOwners(scope, items) {
+  return scope === "all" && items.some((j) => j.owner && j.owner !== "anonymous");
+}
+
+function row(job, onOpen, withOwner) {
   const v = jobView(job);
   const iter = v.maxIterations ? `${count(v.iteration)} / ${count(v.maxIterations)}` : "";
   let times = duration(v.elapsed);
@@ -67,6 +79,7 @@ function row(job, onOpen) {
     el("td", { class: "progress-cell" }, progressBar(v), el("div", { class: "muted small" }, iter)),
     el("td", { class: "num" }, times),
     el("td", { title: absoluteTime(v.createdAt) }, relativeTime(v.createdAt)),
+    withOwner ? el("td", { class: "owner small", title: "the submitting API key's id" }, job.owner || "–") : null,
   );
   return tr;
 }
@@ -91,6 +104,7 @@ export function renderJobList(root, { query, navigate, showError }) {
     refresh();
   });
   const tbody = el("tbody", {});
+  const headRow = el("tr", {}, COLUMNS.map((h) => el("th", {}, h)));
   const empty = el("p", { class: "empty muted", hidden: true }, "No jobs yet. Submit a scan to start one.");
   const more = el("button", { class: "secondary", hidden: true, onclick: () => ((limit += PAGE), refresh()) }, "Show more");
   const status = el("span", { class: "muted small", id: "list-status" });
@@ -114,7 +128,7 @@ export function renderJobList(root, { query, navigate, showError }) {
         el(
           "thead",
           {},
-          el("tr", {}, ["State", "Input", "Points", "Mode", "Progress", "Elapsed / remaining", "Created"].map((h) => el("th", {}, h))),
+          headRow,
         ),
         tbody,
       ),
@@ -129,8 +143,10 @@ export function renderJobList(root, { query, navigate, showError }) {
     try {
       const body = await api.listJobs({ state: state || undefined, limit });
       if (disposed) return;
-      const { items, next, total } = jobItems(body);
-      tbody.replaceChildren(...items.map((j) => row(j, (id) => navigate(`#/jobs/${encodeURIComponent(id)}`))));
+      const { items, next, total, scope } = jobItems(body);
+      const withOwner = showsOwners(scope, items);
+      headRow.replaceChildren(...[...COLUMNS, ...(withOwner ? ["Owner"] : [])].map((h) => el("th", {}, h)));
+      tbody.replaceChildren(...items.map((j) => row(j, (id) => navigate(`#/jobs/${encodeURIComponent(id)}`), withOwner)));
       empty.hidden = items.length > 0;
       empty.textContent = state ? `No ${state} jobs.` : "No jobs yet. Submit a scan to start one.";
       more.hidden = !(next || (total !== null && total > items.length));
