@@ -167,10 +167,13 @@ def cmd_labels(args: argparse.Namespace) -> int:
 
 def check_writable(path: Path) -> None:
     """Fail before any work when ``path`` cannot be written (a run must not
-    train for its whole budget and then lose the result)."""
+    train for its whole budget and then lose the result); ``selfsample
+    submit`` checks its ``-o`` with it before the upload."""
     import os
 
     folder = path.parent                             # Path("o.ply").parent is Path(".")
+    if folder.exists() and not folder.is_dir():
+        raise CliError(f"cannot write {path}: {folder} is not a folder")
     if not folder.is_dir():
         raise CliError(f"cannot write {path}: folder {folder} does not exist")
     if path.is_dir():

@@ -28,6 +28,7 @@ from selfsample.io import PointCloud
 from selfsample.labels import density, estimate_normals, label_points
 from selfsample.network import NetworkSpec
 from selfsample.params import JobParams, Mode, default_output_points, default_subset_size, default_target_size
+from selfsample.orient import orient_normals
 from selfsample.outliers import drop_outliers, inlier_mask
 from selfsample.postfilter import bilateral_filter
 from selfsample.sampling import SubsetSampler
@@ -60,7 +61,7 @@ CPU_BF16 = _cpu_has_bf16()  # bf16 autocast on CPU (README, "Figures": 1.45x, qu
 @dataclass
 class ConsolidationResult:
     points: np.ndarray                  # (N, 3) float64, the input's coordinates and units
-    normals: np.ndarray                 # (N, 3) float32 normals of the output (oriented after a post-filter)
+    normals: np.ndarray                 # (N, 3) float32 unit normals of the output, oriented outward
     labels: np.ndarray                  # (n_input,) bool, positives of the input (outliers: False)
     history: list[dict[str, Any]]       # one Evaluation dict per novelty evaluation
     stop_reason: StopReason
@@ -215,9 +216,12 @@ def synthesise_output(
     *,
     autocast: bool = False,
     input_points: np.ndarray | None = None,
+    input_normals: np.ndarray | None = None,
     on_chunk: Callable[[int, int], None] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """``n_out`` consolidated points (input coordinates) and their normals.
+    """``n_out`` consolidated points (input coordinates) and their normals,
+    oriented outward (:mod:`selfsample.orient`: by the input's own
+    ``input_normals`` at ``input_points`` when the scan had normals).
 
     synthesise -> drop outliers and strays -> even out the density (sparse
     mode) -> bilateral post-filter -> back to the input's frame (+ the
@@ -257,6 +261,8 @@ def synthesise_output(
         normals = None
     if normals is None:
         normals = estimate_normals(points, min(NORMAL_K, len(points) - 1))
+    reference = input_points if input_normals is not None else None
+    normals = orient_normals(points, normals, reference, input_normals, seed=p.seed)
     return points, normals.astype(np.float32)
 
 
@@ -276,7 +282,8 @@ def consolidate(
     """
     emit = on_event or (lambda ev: None)
     p = params.resolved()
-    emit(ProgressEvent(stage=Stage.preparing, max_iterations=p.max_iterations, message="labelling points"))
+    emit(ProgressEvent(stage=Stage.preparing, max_iterations=p.max_iterations, message="labelling points",
+                       time_budget=p.time_budget, fraction=0.0))
     prep = prepare(cloud, params)
     p = prep.params
     trainer = make_trainer(prep)
@@ -289,10 +296,12 @@ def consolidate(
     points, normals = synthesise_output(
         prep, outcome.model, n_out, autocast=trainer.use_autocast,
         input_points=np.asarray(cloud.points)[prep.inliers],
+        input_normals=None if cloud.normals is None else np.asarray(cloud.normals)[prep.inliers],
         on_chunk=lambda done, total: emit(_synth_event(outcome, done, total)),
     )
     emit(ProgressEvent(stage=Stage.done, iteration=outcome.iterations, max_iterations=p.max_iterations,
-                       elapsed=outcome.seconds, remaining=0.0, stop_reason=outcome.stop_reason))
+                       elapsed=outcome.seconds, remaining=0.0, stop_reason=outcome.stop_reason,
+                       time_budget=p.time_budget, fraction=1.0))
     return ConsolidationResult(
         points=points,
         normals=normals,
@@ -320,4 +329,5 @@ def _synth_event(outcome, done: int, total: int) -> ProgressEvent:
         elapsed=outcome.seconds,
         stop_reason=outcome.stop_reason,
         message=f"{done}/{total} points",
+        fraction=1.0,                   # of training: synthesis follows a finished training
     )

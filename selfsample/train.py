@@ -29,7 +29,7 @@ from scipy.spatial import cKDTree
 from torch.optim.swa_utils import AveragedModel
 
 from selfsample.chamfer import chamfer
-from selfsample.events import ProgressCallback, ProgressEvent, Stage, StopReason, StopRequest
+from selfsample.events import ProgressCallback, ProgressEvent, Stage, StopReason, StopRequest, training_progress
 from selfsample.network import Generator, NetworkSpec
 from selfsample.novelty import Evaluation, NoveltyCriterion, Verdict
 from selfsample.sampling import SubsetSampler
@@ -282,8 +282,11 @@ class Trainer:
         cfg = self.cfg
         elapsed = self.elapsed_before + time.monotonic() - start
         done_here = max(self.iteration - (self.resumed_from or 0), 1)
-        per_iter = (time.monotonic() - start) / done_here
-        remaining = min(cfg.time_budget - elapsed, (cfg.max_iterations - self.iteration) * per_iter)
+        per_iter = (time.monotonic() - start) / done_here   # this attempt's pace (a resume may run elsewhere)
+        fraction, remaining = training_progress(self.iteration, cfg.max_iterations, elapsed, cfg.time_budget,
+                                                per_iter)
+        if reason is not None and reason is not StopReason.canceled:
+            fraction = 1.0                  # converged early: training is done all the same
         loss = float(np.mean(losses)) if losses else (last["loss"] if last else None)
         return ProgressEvent(
             stage=Stage.training,
@@ -292,8 +295,10 @@ class Trainer:
             loss=loss,
             novelty=last["novelty"] if last else None,
             elapsed=elapsed,
-            remaining=0.0 if reason else max(remaining, 0.0),
+            remaining=0.0 if reason else remaining,
             stop_reason=reason,
+            time_budget=cfg.time_budget,
+            fraction=fraction,
         )
 
     # ---- checkpoints ----------------------------------------------------

@@ -7,9 +7,13 @@ absorbed, so station scripts need no retry logic of their own:
   answers, with exponential backoff and jitter (``Retry-After`` honoured);
 * the upload carries an ``Idempotency-Key`` (one per submission, the same on
   every retry), so a POST whose answer was lost never trains twice;
-* waiting polls at the pace the server's ``Retry-After`` asks for;
-* downloads are written to a temporary file and renamed, so ``-o`` never
-  leaves half a cloud behind.
+* waiting polls at the pace the server's ``Retry-After`` asks for (kept
+  between ``POLL_FLOOR`` and ``POLL_CEILING`` seconds);
+* downloads are written to a temporary file, resumed with ``Range`` after a
+  dropped connection, checked against the file's SHA-256 (the job's result
+  summary, else the download's ``ETag``) and only then renamed, so ``-o``
+  never leaves half a cloud, or a corrupt one, behind; an output that
+  already holds the result (the same SHA-256) is not fetched again.
 
 Errors the server gives a reason for (a rejected file, bad parameters, a
 failed job) surface as :class:`ApiError` / :class:`JobFailed` carrying that
@@ -20,15 +24,19 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import random
 import sys
 import tempfile
 import time
 import uuid
+from email.utils import parsedate_to_datetime
 from pathlib import Path
 from typing import Any, Callable, Iterator
 
 import httpx
+
+from worker.storage import file_sha256
 
 TERMINAL = {"succeeded", "failed", "canceled"}
 RETRY_STATUS = {429, 500, 502, 503, 504}
@@ -37,6 +45,13 @@ EXIT_OK = 0
 EXIT_JOB_FAILED = 1
 EXIT_REJECTED = 2
 EXIT_UNREACHABLE = 3
+EXIT_CORRUPT = 4
+
+POLL_DEFAULT = 2.0   # seconds between polls when the server gives no Retry-After
+POLL_FLOOR = 0.5     # never poll faster than this, whatever a server says
+POLL_CEILING = 30.0  # nor slower: a finished job is noticed within this
+
+_SHA256_ETAG = re.compile(r'(?:W/)?"([0-9a-f]{64})"')
 
 
 class ApiError(Exception):
@@ -50,6 +65,10 @@ class ApiError(Exception):
 
 class Unreachable(Exception):
     """No usable answer after every retry (the last error is the cause)."""
+
+
+class ChecksumMismatch(Exception):
+    """A downloaded file is not the file the server stored (nothing was written)."""
 
 
 class JobFailed(Exception):
@@ -130,8 +149,9 @@ class SelfsampleClient:
 
     def _sleep(self, attempt: int, retry_after: str | None) -> None:
         delay = min(self.max_backoff, self.backoff * 2**attempt) * (0.5 + random.random() / 2)
-        if retry_after and retry_after.isdigit():
-            delay = max(delay, float(retry_after))
+        hint = retry_after_seconds(retry_after)
+        if hint is not None:
+            delay = max(delay, min(hint, self.max_backoff))
         time.sleep(delay)
 
     # -- the API --------------------------------------------------------------
@@ -193,37 +213,71 @@ class SelfsampleClient:
                 return job
             if deadline is not None and time.monotonic() > deadline:
                 raise TimeoutError(f"job {job_id} still {job['state']} after {timeout} s")
-            hint = response.headers.get("retry-after")
-            time.sleep(poll if poll is not None else min(float(hint) if hint and hint.isdigit() else 2.0, 2.0))
+            delay = poll if poll is not None else poll_delay(response.headers.get("retry-after"))
+            if deadline is not None:  # one last look at the deadline rather than a whole interval past it
+                delay = min(delay, max(deadline - time.monotonic(), 0.0) + 0.05)
+            time.sleep(delay)
 
-    def download(self, job_id: str, out: str | Path, fmt: str | None = None) -> Path:
-        """Fetch the result into ``out`` (format from ``fmt`` or the file's extension)."""
+    def download(self, job_id: str, out: str | Path, fmt: str | None = None, *, sha256: str | None = None) -> Path:
+        """Fetch the result into ``out`` (format from ``fmt`` or the file's extension).
+
+        ``sha256`` is the checksum to hold the file to (``job["result"]["sha256"]``);
+        without it the download's ``ETag`` is used. Raises ChecksumMismatch, and
+        leaves ``out`` as it was, when the bytes do not match.
+        """
         out = Path(out)
         fmt = fmt or ("xyz" if out.suffix.lower() in (".xyz", ".txt", ".pts") else "ply")
         out.parent.mkdir(parents=True, exist_ok=True)
+        url, params = f"/v1/jobs/{job_id}/result", {"format": fmt}
+        if sha256 and out.is_file() and file_sha256(out) == sha256:
+            return out  # already there, byte for byte
+        fd, tmp_name = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".part")
+        os.close(fd)
+        tmp = Path(tmp_name)
+        try:
+            etag = self._fetch(url, params, tmp, job_id)
+            expected = sha256 or _sha256_of_etag(etag)
+            if expected is not None:
+                got = file_sha256(tmp)
+                if got != expected:
+                    raise ChecksumMismatch(
+                        f"the download of job {job_id} is corrupt: its SHA-256 is {got}, the server stored "
+                        f"{expected}; {out} was not written"
+                    )
+            os.replace(tmp, out)
+            return out
+        finally:
+            tmp.unlink(missing_ok=True)
+
+    def _fetch(self, url: str, params: dict[str, str], tmp: Path, job_id: str) -> str | None:
+        """Stream ``url`` into ``tmp``, resuming with ``Range`` after a dropped
+        connection (``If-Range`` makes the server start over if the file
+        changed); returns the ETag."""
+        etag: str | None = None
         for attempt in range(self.retries + 1):
-            fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".part")
+            have = tmp.stat().st_size
+            headers = {"Range": f"bytes={have}-", "If-Range": etag} if have and etag else {}
             try:
-                with os.fdopen(fd, "wb") as f:
-                    with self.http.stream("GET", f"/v1/jobs/{job_id}/result", params={"format": fmt}) as r:
-                        if r.status_code >= 400:
-                            r.read()
-                            if r.status_code in RETRY_STATUS and attempt < self.retries:
-                                raise _Retry(r.headers.get("retry-after"))
-                            raise ApiError(r.status_code, reason_of(r))
-                        for chunk in r.iter_bytes(1024 * 1024):
+                with self.http.stream("GET", url, params=params, headers=headers) as r:
+                    resumed = r.status_code == 206 and r.headers.get("content-range", "").startswith(f"bytes {have}-")
+                    if headers and not resumed and r.status_code in (206, 416):
+                        tmp.write_bytes(b"")   # not the range asked for: start over
+                        continue
+                    if r.status_code >= 400:
+                        r.read()
+                        if r.status_code in RETRY_STATUS and attempt < self.retries:
+                            raise _Retry(r.headers.get("retry-after"))
+                        raise ApiError(r.status_code, reason_of(r))
+                    etag = r.headers.get("etag")
+                    with open(tmp, "ab" if resumed else "wb") as f:
+                        for chunk in r.iter_bytes():   # as it arrives: a cut keeps what came
                             f.write(chunk)
-                os.replace(tmp, out)
-                return out
+                return etag
             except (httpx.TransportError, _Retry) as exc:
-                Path(tmp).unlink(missing_ok=True)
                 if attempt == self.retries:
                     raise Unreachable(f"download of {job_id} failed: {exc}") from exc
                 self._sleep(attempt, getattr(exc, "retry_after", None))
-            except BaseException:
-                Path(tmp).unlink(missing_ok=True)
-                raise
-        raise AssertionError("unreachable")
+        raise Unreachable(f"download of {job_id} failed: the server kept answering with other byte ranges")
 
     def cancel(self, job_id: str) -> dict[str, Any]:
         return self._request("POST", f"/v1/jobs/{job_id}/cancel").json()
@@ -244,6 +298,34 @@ class _Retry(Exception):
     def __init__(self, retry_after: str | None) -> None:
         super().__init__("server busy")
         self.retry_after = retry_after
+
+
+def retry_after_seconds(value: str | None) -> float | None:
+    """A ``Retry-After`` header in seconds: delay-seconds or an HTTP date (RFC 9110 10.2.3)."""
+    if not value:
+        return None
+    value = value.strip()
+    try:
+        return max(float(value), 0.0)
+    except ValueError:
+        pass
+    try:
+        when = parsedate_to_datetime(value)
+    except (TypeError, ValueError):
+        return None
+    return max(when.timestamp() - time.time(), 0.0)
+
+
+def poll_delay(retry_after: str | None) -> float:
+    """Seconds until the next poll: what the server asked for, within the floor and ceiling."""
+    hint = retry_after_seconds(retry_after)
+    return min(max(POLL_DEFAULT if hint is None else hint, POLL_FLOOR), POLL_CEILING)
+
+
+def _sha256_of_etag(etag: str | None) -> str | None:
+    """The checksum in a server's ETag, when it is one (a quoted 64-digit hex)."""
+    match = _SHA256_ETAG.fullmatch(etag.strip()) if etag else None
+    return match.group(1) if match else None
 
 
 def parse_sse(lines: Iterator[str]) -> Iterator[dict[str, str]]:
@@ -306,7 +388,11 @@ def run_submit(args: argparse.Namespace) -> int:
         print("selfsample submit: --server URL is required (or set SELFSAMPLE_SERVER)", file=sys.stderr)
         return EXIT_REJECTED
     params = {name: getattr(args, name) for name in args._job_fields if getattr(args, name) is not None}
+    from selfsample.cli import CliError, check_writable
+
     try:
+        if args.output:
+            check_writable(args.output)   # before the upload: the result must have somewhere to go
         with SelfsampleClient(args.server, args.api_key, retries=args.retries) as client:
             job = client.submit(args.scan, params, idempotency_key=args.idempotency_key,
                                 scan_format=args.scan_format)
@@ -317,9 +403,17 @@ def run_submit(args: argparse.Namespace) -> int:
                 job = client.wait(job["id"], timeout=args.timeout, on_update=bar.update)
             _summary(job)
             if args.output:
-                out = client.download(job["id"], args.output, args.format)
+                checksums = (job.get("result") or {}).get("sha256") or {}
+                fmt = args.format or ("xyz" if args.output.suffix.lower() in (".xyz", ".txt", ".pts") else "ply")
+                out = client.download(job["id"], args.output, fmt, sha256=checksums.get(f"result.{fmt}"))
                 print(f"wrote {out}", file=sys.stderr)
             return EXIT_OK
+    except CliError as exc:
+        print(f"selfsample submit: {exc}", file=sys.stderr)
+        return EXIT_REJECTED
+    except ChecksumMismatch as exc:
+        print(f"selfsample submit: {exc}", file=sys.stderr)
+        return EXIT_CORRUPT
     except FileNotFoundError as exc:
         print(f"selfsample submit: {exc}", file=sys.stderr)
         return EXIT_REJECTED
@@ -348,10 +442,19 @@ def _summary(job: dict[str, Any]) -> None:
 
 
 class _ProgressBar:
-    """A tqdm bar over training iterations, fed from polled job states."""
+    """A tqdm bar over the share of training done (0..1000), fed from polled job states.
 
-    def __init__(self, disabled: bool) -> None:
+    Not over iterations: under a time budget a job may end at 14 of 20000
+    iterations, and tqdm's ETA from iterations would say hours. The share and
+    the seconds left come from the server (``progress.fraction`` and
+    ``remaining``), which know both limits.
+    """
+
+    STEPS = 1000
+
+    def __init__(self, disabled: bool, file: Any = None) -> None:
         self.disabled = disabled
+        self.file = file
         self.bar = None
 
     def __enter__(self) -> "_ProgressBar":
@@ -367,13 +470,16 @@ class _ProgressBar:
         from tqdm import tqdm
 
         progress = job.get("progress") or {}
-        total = progress.get("max_iterations") or None
         if self.bar is None:
-            self.bar = tqdm(total=total, unit="it", file=sys.stderr, dynamic_ncols=True)
-        if total and self.bar.total != total:
-            self.bar.total = total
-        self.bar.n = progress.get("iteration") or 0
-        post = {"state": job["state"]}
+            self.bar = tqdm(total=self.STEPS, file=self.file or sys.stderr, dynamic_ncols=True,
+                            bar_format="{l_bar}{bar}| [{elapsed}{postfix}]")
+        fraction = 1.0 if job["state"] == "succeeded" else (progress.get("fraction") or 0.0)
+        self.bar.n = round(min(max(fraction, 0.0), 1.0) * self.STEPS)
+        post: dict[str, Any] = {"state": job["state"]}
+        if progress.get("iteration"):
+            post["it"] = progress["iteration"]
+        if progress.get("remaining") is not None and job["state"] == "training":
+            post["left"] = f"{progress['remaining']:.0f}s"
         if progress.get("loss") is not None:
             post["loss"] = f"{progress['loss']:.4g}"
         if progress.get("novelty") is not None:

@@ -18,11 +18,15 @@ class Progress(BaseModel):
     stage: str | None = None
     iteration: int = 0
     max_iterations: int = 0
-    fraction: float | None = Field(None, description="iteration / max_iterations")
+    fraction: float | None = Field(
+        None, description="share of training done, 0..1: the larger of elapsed / time_budget and "
+        "iteration / max_iterations (training ends at whichever limit comes first)"
+    )
     loss: float | None = None
     novelty: float | None = None
     elapsed: float = Field(0.0, description="seconds of training so far")
     remaining: float | None = Field(None, description="estimated seconds of training left")
+    time_budget: float | None = Field(None, description="the job's training time budget, seconds")
     stop_reason: str | None = None
     message: str | None = None
 
@@ -51,6 +55,9 @@ class ResultSummary(BaseModel):
     bbox_min: list[float] | None = None
     bbox_max: list[float] | None = None
     files: dict[str, int] = Field(default_factory=dict, description="artefact name -> bytes")
+    sha256: dict[str, str] = Field(
+        default_factory=dict, description="artefact name -> SHA-256 (hex), also the download's ETag"
+    )
 
 
 class LogEntry(BaseModel):
@@ -142,8 +149,10 @@ def job_view(record: JobRecord) -> JobView:
     result = None
     if record.result:
         result = ResultSummary(
-            **{k: v for k, v in record.result.items() if k in ResultSummary.model_fields and k != "files"},
+            **{k: v for k, v in record.result.items()
+               if k in ResultSummary.model_fields and k not in ("files", "sha256")},
             files={name: f.get("bytes", 0) for name, f in record.result.get("files", {}).items()},
+            sha256={name: f["sha256"] for name, f in record.result.get("files", {}).items() if f.get("sha256")},
         )
     return JobView(
         id=record.id,

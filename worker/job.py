@@ -37,7 +37,7 @@ from worker.keys import CHECKPOINT, PREVIEW_POINTS, job_key
 from worker.progress import JobReporter, progress_dict
 from worker.records import ACTIVE_STATES, JobRecord, JobRecords, JobState
 from worker.settings import Settings, get_settings
-from worker.storage import Storage, StorageFull, open_storage
+from worker.storage import Storage, StorageFull, file_sha256, open_storage
 
 log = logging.getLogger(__name__)
 
@@ -188,7 +188,8 @@ class JobRun:
         stored = {}
         for name, path in files.items():
             self.storage.put_file(job_key(self.job_id, name), path)
-            stored[name] = {"key": job_key(self.job_id, name), "bytes": path.stat().st_size}
+            stored[name] = {"key": job_key(self.job_id, name), "bytes": path.stat().st_size,
+                            "sha256": file_sha256(path)}
         stop_reason = getattr(result.stop_reason, "value", result.stop_reason)
         return {
             "points": int(result.points.shape[0]),

@@ -19,7 +19,7 @@ from typing import Callable
 
 from redis.exceptions import RedisError
 
-from selfsample.events import ProgressEvent, Stage
+from selfsample.events import ProgressEvent, Stage, training_progress
 
 from worker.records import ACTIVE_STATES, JobRecords, JobState
 from worker.settings import Settings
@@ -151,11 +151,17 @@ class JobReporter:
 
 
 def progress_dict(event: ProgressEvent) -> dict:
-    """The engine's event as stored in the record, with the completed fraction."""
+    """The engine's event as stored in the record, with the share of training done.
+
+    The engine sends the share (the larger of the time and iteration shares,
+    :func:`selfsample.events.training_progress`); an event without one gets
+    it computed from its fields here, so every record has the same rule.
+    """
     data = {
         k: (None if isinstance(v, float) and not math.isfinite(v) else v)
         for k, v in event.to_dict().items()
     }
-    total = event.max_iterations or 0
-    data["fraction"] = min(1.0, event.iteration / total) if total else None
+    if data.get("fraction") is None:
+        data["fraction"], _ = training_progress(event.iteration, event.max_iterations, event.elapsed,
+                                                event.time_budget)
     return data

@@ -10,6 +10,7 @@ object, then a rename or a single PUT), so a reader never sees half a file.
 from __future__ import annotations
 
 import errno
+import hashlib
 import os
 import shutil
 import tempfile
@@ -137,6 +138,16 @@ def _atomic_write(dst: Path, fill) -> None:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def file_sha256(path: str | Path) -> str:
+    """Hex SHA-256 of a file: the checksum a job's result summary keeps for each
+    file it stores, served as the download's ``ETag`` and checked by the client."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        while block := f.read(1024 * 1024):
+            digest.update(block)
+    return digest.hexdigest()
 
 
 def probe_writable(storage: Storage) -> None:

@@ -7,12 +7,11 @@ import re
 import uuid
 from enum import Enum
 from pathlib import Path
-from typing import Any, Iterator, Literal
+from typing import Any, Literal
 
 from fastapi import APIRouter, Depends, Header, HTTPException, Query, Request, Response
-from fastapi.responses import StreamingResponse
 from sse_starlette.sse import EventSourceResponse
-from starlette.concurrency import iterate_in_threadpool, run_in_threadpool
+from starlette.concurrency import run_in_threadpool
 
 from selfsample.params import JobParams
 
@@ -23,6 +22,7 @@ from worker import submission
 
 from service.auth import require_api_key
 from service.context import Services, services
+from service.downloads import DOWNLOAD_RESPONSES, file_download
 from service.events import job_events
 from service.schemas import JobList, JobView, job_view
 from service.uploads import (
@@ -35,8 +35,6 @@ from service.uploads import (
 )
 
 router = APIRouter(prefix="/v1", tags=["jobs"], dependencies=[Depends(require_api_key)])
-
-CHUNK = 1024 * 1024
 
 
 def _inline(schema: dict[str, Any]) -> dict[str, Any]:
@@ -286,29 +284,32 @@ ARTIFACT_FILES = {
 
 @router.get(
     "/jobs/{job_id}/result",
-    responses={**ERRORS, 200: {"content": {"application/octet-stream": {}}, "description": "the cloud"}},
+    responses={**ERRORS, **DOWNLOAD_RESPONSES,
+               200: {"content": {"application/octet-stream": {}}, "description": "the cloud"}},
 )
 def download_result(
     request: Request, job_id: str, format: Literal["ply", "xyz"] = Query("ply")
-) -> StreamingResponse:
-    """The consolidated cloud (PLY binary with normals, or XYZ text); 409 until it succeeded."""
+) -> Response:
+    """The consolidated cloud (PLY binary with oriented normals, or XYZ text); 409 until it succeeded.
+    ``ETag`` is its SHA-256; ``Range`` and ``If-None-Match`` are honoured (see service/downloads.py)."""
     svc = services(request)
     record = _finished(_get(svc, job_id))
     name = f"result.{format}"
-    return _stream(svc, job_id, name, "application/octet-stream", f"{_stem(record)}-consolidated.{format}")
+    return _stream(request, svc, record, name, "application/octet-stream", f"{_stem(record)}-consolidated.{format}")
 
 
 @router.get(
     "/jobs/{job_id}/artifacts/{name}",
-    responses={**ERRORS, 200: {"content": {"application/octet-stream": {}, "application/json": {}}}},
+    responses={**ERRORS, **DOWNLOAD_RESPONSES,
+               200: {"content": {"application/octet-stream": {}, "application/json": {}}}},
 )
-def download_artifact(request: Request, job_id: str, name: Artifact) -> StreamingResponse:
+def download_artifact(request: Request, job_id: str, name: Artifact) -> Response:
     """``labels``: the input with a per-point ``label`` (PLY); ``curve``: loss and novelty per
     evaluation (JSON); ``preview_input`` / ``preview_result``: bounded PLY previews for a viewer."""
     svc = services(request)
     record = _finished(_get(svc, job_id))
     filename, media, download = ARTIFACT_FILES[name]
-    return _stream(svc, job_id, filename, media, f"{_stem(record)}-{download}")
+    return _stream(request, svc, record, filename, media, f"{_stem(record)}-{download}")
 
 
 def _finished(record: JobRecord) -> JobRecord:
@@ -327,26 +328,10 @@ def _stem(record: JobRecord) -> str:
     return "".join(c if c.isalnum() or c in "-_." else "_" for c in stem)[:80]
 
 
-def _stream(svc: Services, job_id: str, name: str, media: str, download: str) -> StreamingResponse:
-    key = job_key(job_id, name)
-    try:
-        size = svc.storage.size(key)
-        handle = svc.storage.open_read(key)
-    except FileNotFoundError:
-        raise HTTPException(404, f"the job's {name} is missing from storage") from None
-
-    def chunks() -> Iterator[bytes]:
-        try:
-            while block := handle.read(CHUNK):
-                yield block
-        finally:
-            handle.close()
-
-    return StreamingResponse(
-        iterate_in_threadpool(chunks()),
-        media_type=media,
-        headers={"Content-Length": str(size), "Content-Disposition": f'attachment; filename="{download}"'},
-    )
+def _stream(request: Request, svc: Services, record: JobRecord, name: str, media: str, download: str) -> Response:
+    sha256 = ((record.result or {}).get("files", {}).get(name) or {}).get("sha256")
+    return file_download(request, svc.storage, job_key(record.id, name), sha256=sha256, media_type=media,
+                         filename=download)
 
 
 # -- change -------------------------------------------------------------------

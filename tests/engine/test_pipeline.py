@@ -116,8 +116,8 @@ def test_bilateral_post_filter_moves_the_output_onto_the_surface_and_orients_nor
     filtered = consolidate(PointCloud(noisy_cube, None), JobParams(**common, post_filter="bilateral",
                                                                   post_filter_passes=2))
     assert cube_distance(filtered.points).mean() < 0.8 * cube_distance(plain.points).mean()
-    outward = np.sum(filtered.normals * filtered.points, axis=1) > 0
-    assert max(outward.mean(), 1 - outward.mean()) > 0.97
+    for result in (plain, filtered):             # every output's normals point out (selfsample/orient.py)
+        assert (np.sum(result.normals * result.points, axis=1) > 0).mean() > 0.97
 
 
 def test_even_density_output_is_more_evenly_dense_than_without():

@@ -147,3 +147,20 @@ def test_marks_call_back_in_order_and_their_time_is_not_counted():
     assert calls[0][0] < calls[1][0] < out.iterations
     assert out.stop_reason is StopReason.time_budget
     assert 1.5 <= out.seconds < 2.3          # the two 1 s snapshots are not in it
+
+
+def test_events_report_the_share_of_the_time_budget_when_time_ends_the_run():
+    """A run cut by its budget long before its iteration cap reads by time, not by iterations."""
+    events = []
+    out = make(config(max_iterations=10**6, time_budget=1.5, progress_every=2)).run(on_event=events.append)
+    assert out.stop_reason is StopReason.time_budget
+    running = [e for e in events if e.stop_reason is None]
+    late = [e for e in running if 0.5 < e.elapsed < 1.5]
+    assert late, [e.elapsed for e in running]
+    for e in late:
+        assert e.iteration / e.max_iterations < 0.01
+        assert e.fraction == pytest.approx(e.elapsed / 1.5)
+        assert e.remaining == pytest.approx(1.5 - e.elapsed)
+    fractions = [e.fraction for e in running]
+    assert fractions == sorted(fractions)
+    assert events[-1].fraction == 1.0 and events[-1].remaining == 0.0 and events[-1].time_budget == 1.5

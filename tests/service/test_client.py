@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import io
 import threading
+import time
+from email.utils import formatdate
 
 import httpx
 import pytest
@@ -10,7 +13,7 @@ import uvicorn
 from starlette.requests import Request
 from starlette.responses import Response
 
-from service.client import ApiError, SelfsampleClient
+from service.client import POLL_CEILING, POLL_DEFAULT, POLL_FLOOR, ApiError, SelfsampleClient, _ProgressBar, poll_delay
 from tests.conftest import TINY_JOB, free_port, wait_until, write_cube
 
 
@@ -86,3 +89,36 @@ def test_client_does_not_retry_a_4xx(api, tmp_path):
     with SelfsampleClient(api.url, "wrong-key", backoff=5) as client, pytest.raises(ApiError) as err:
         client.submit(scan, TINY_JOB)  # a retry would sleep 5 s; the test would notice
     assert err.value.status == 401
+
+
+def test_waiting_polls_at_the_pace_of_the_servers_retry_after(api, tmp_path):
+    """No worker runs in this module, so the job stays queued and the API says Retry-After: 5."""
+    scan = write_cube(tmp_path / "cube.ply")
+    polls: list[float] = []
+    with SelfsampleClient(api.url, "test-key") as client:
+        job = client.submit(scan, TINY_JOB)
+        with pytest.raises(TimeoutError):
+            client.wait(job["id"], timeout=6.5, on_update=lambda j: polls.append(time.monotonic()))
+    gaps = [b - a for a, b in zip(polls, polls[1:])]
+    assert len(polls) == 3, gaps          # at 0, 5 and the deadline; a 2-s poller makes 5
+    assert 4.8 <= gaps[0] < 6.0
+
+
+def test_poll_delay_follows_retry_after_within_a_floor_and_a_ceiling():
+    assert poll_delay("5") == 5.0
+    assert poll_delay(None) == POLL_DEFAULT
+    assert poll_delay("0") == POLL_FLOOR
+    assert poll_delay("86400") == POLL_CEILING
+    assert poll_delay("soon") == POLL_DEFAULT
+    in_ten = formatdate(time.time() + 10, usegmt=True)
+    assert 8.0 <= poll_delay(in_ten) <= 10.0
+
+
+def test_the_progress_bar_shows_the_share_done_and_the_servers_time_left():
+    out = io.StringIO()
+    with _ProgressBar(disabled=False, file=out) as bar:
+        bar.update({"state": "training", "progress": {"iteration": 14, "max_iterations": 20000,
+                                                      "fraction": 0.77, "remaining": 70.0}})
+    shown = out.getvalue()
+    assert "77%" in shown and "left=70s" in shown and "it=14" in shown
+    assert "20000" not in shown

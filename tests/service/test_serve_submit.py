@@ -67,6 +67,7 @@ def _submit(served, *args: str, timeout: float = 180) -> subprocess.CompletedPro
 def test_submit_wait_writes_the_result_file(served, tmp_path):
     scan = write_cube(tmp_path / "cube.ply")
     out = tmp_path / "out" / "cube-dense.ply"
+    out.parent.mkdir()
     done = _submit(served, str(scan), "--api-key", "station-key", *JOB_OPTIONS, "--wait", "-o", str(out))
     assert done.returncode == 0, done.stderr
     assert len(plyfile.PlyData.read(str(out))["vertex"]) == 3000
@@ -106,6 +107,22 @@ def test_submit_retries_until_an_unreachable_server_gives_up(tmp_path):
     assert done.returncode == 3
     assert "did not answer after 3 tries" in done.stderr
     assert time.monotonic() - started >= 0.5  # it backed off between tries
+
+
+@pytest.mark.parametrize("where", ["missing folder", "under a file", "a folder"])
+def test_submit_refuses_an_output_it_cannot_write_before_any_upload(tmp_path, where):
+    """One line and exit 2 at once: the server here is unreachable, so any upload try would exit 3."""
+    scan = write_cube(tmp_path / "cube.ply")
+    (tmp_path / "a-file").write_text("not a folder")
+    out = {"missing folder": tmp_path / "nowhere" / "out.ply", "under a file": tmp_path / "a-file" / "out.ply",
+           "a folder": tmp_path}[where]
+    env = {k: v for k, v in os.environ.items() if not k.startswith("SELFSAMPLE_")}
+    env["PYTHONPATH"] = str(REPO)
+    done = subprocess.run(selfsample("submit", str(scan), "--server", f"http://127.0.0.1:{free_port()}",
+                                     "-o", str(out)), env=env, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2, done.stderr
+    assert done.stderr.strip().count("\n") == 0 and f"cannot write {out}" in done.stderr
+    assert done.stdout == ""   # no job id: nothing was submitted
 
 
 def test_serve_restarts_a_worker_that_dies(served):

@@ -10,9 +10,9 @@ import uuid
 
 import pytest
 
-from selfsample.events import ProgressEvent, Stage, StopReason
+from selfsample.events import ProgressEvent, Stage, StopReason, training_progress
 from worker.records import JobRecords, JobState
-from worker.progress import JobReporter
+from worker.progress import JobReporter, progress_dict
 from worker.storage import LocalStorage
 
 from tests.conftest import fast_settings
@@ -99,3 +99,21 @@ def test_new_checkpoints_are_uploaded_when_they_change_and_before_synthesis(setu
     assert storage.path(key).read_bytes() == b"iteration 5"  # within checkpoint_sync_seconds
     reporter(ProgressEvent(stage=Stage.synthesising, iteration=10, stop_reason=StopReason.converged))
     assert storage.path(key).read_bytes() == b"iteration 10"  # forced before synthesis
+
+
+def test_the_stored_share_is_the_time_share_when_the_budget_binds(setup):
+    """230 s into a 300 s budget at 14 of 20000 iterations reads 77%, not 0.07%."""
+    reporter, records, job_id, _, _, _ = setup
+    fraction, remaining = training_progress(14, 20000, 230.0, 300.0, 230.0 / 14)
+    reporter(ProgressEvent(stage=Stage.training, iteration=14, max_iterations=20000, elapsed=230.0,
+                           remaining=remaining, time_budget=300.0, fraction=fraction))
+    progress = records.get(job_id).progress
+    assert progress["fraction"] == pytest.approx(230 / 300)
+    assert progress["remaining"] == pytest.approx(70.0)
+    assert progress["time_budget"] == 300.0
+
+
+def test_an_event_without_a_share_gets_one_by_the_same_rule():
+    event = ProgressEvent(stage=Stage.training, iteration=14, max_iterations=20000, elapsed=230.0, time_budget=300.0)
+    assert progress_dict(event)["fraction"] == pytest.approx(230 / 300)
+    assert progress_dict(ProgressEvent(stage=Stage.preparing))["fraction"] == 0.0

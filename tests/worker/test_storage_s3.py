@@ -311,6 +311,11 @@ def test_image_commands_run_a_job_whose_files_live_only_in_s3(
             job = wait_for_state(c, r.json()["id"], {"succeeded", "failed", "canceled"})
             assert job["state"] == "succeeded", (job, workers.started[0].log()[-3000:])
             result = c.get(f"/v1/jobs/{job['id']}/result", params={"format": "ply"})
+            etag = f'"{hashlib.sha256(result.content).hexdigest()}"'
+            assert result.headers["etag"] == etag, "S3 downloads carry the worker's checksum too"
+            assert result.headers["accept-ranges"] == "none"
+            again = c.get(f"/v1/jobs/{job['id']}/result", headers={"If-None-Match": etag})
+            assert again.status_code == 304 and again.content == b""
         assert result.status_code == 200
         assert len(plyfile.PlyData.read(io.BytesIO(result.content))["vertex"]) == 3000
 

@@ -1,0 +1,99 @@
+"""Output normals are oriented consistently and outward, on closed shapes of a few thousand points."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+import selfsample.orient as orient
+from selfsample.io import PointCloud
+from selfsample.labels import estimate_normals
+from selfsample.orient import orient_normals
+from selfsample.params import JobParams
+from selfsample.pipeline import consolidate
+
+from tests.engine.conftest import cube_surface
+
+N = 3000
+
+
+def sphere_surface(n: int, seed: int = 0, noise: float = 0.0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    pts = rng.normal(size=(n, 3))
+    pts /= np.linalg.norm(pts, axis=1, keepdims=True)
+    return pts + rng.normal(0.0, noise, pts.shape)
+
+
+SHAPES = {
+    "sphere": lambda: sphere_surface(N, seed=1),
+    "noisy sphere": lambda: sphere_surface(N, seed=2, noise=0.01),
+    "cube": lambda: cube_surface(N, seed=3),
+    "noisy cube": lambda: cube_surface(N, noise=0.01, seed=4),
+}
+
+
+def outward_share(points: np.ndarray, normals: np.ndarray) -> float:
+    return float((np.einsum("ij,ij->i", normals, points - points.mean(axis=0)) > 0).mean())
+
+
+@pytest.mark.parametrize("shape", sorted(SHAPES))
+def test_pca_normals_of_a_closed_shape_end_up_pointing_outward_quickly(shape):
+    pts = SHAPES[shape]()
+    normals = estimate_normals(pts, 16)
+    assert 0.2 < outward_share(pts, normals) < 0.8          # PCA gives no sign: a mix
+    started = time.perf_counter()
+    oriented = orient_normals(pts, normals)
+    assert time.perf_counter() - started < 1.0
+    assert outward_share(pts, oriented) >= 0.99
+    assert np.allclose(np.abs(np.einsum("ij,ij->i", oriented, normals)), 1.0)  # signs changed, not directions
+
+
+def test_each_separate_part_points_away_from_its_own_centre():
+    a, b = sphere_surface(1500, seed=5), sphere_surface(1500, seed=6) + np.array([5.0, 0.0, 0.0])
+    pts = np.concatenate([a, b])
+    oriented = orient_normals(pts, estimate_normals(pts, 16))
+    assert outward_share(a, oriented[:1500]) >= 0.99
+    assert outward_share(b, oriented[1500:]) >= 0.99
+
+
+def test_the_input_normals_decide_the_sign_through_the_nearest_input_point():
+    scan = sphere_surface(2000, seed=7)
+    inward = -scan                                           # whatever the scan says, the output follows
+    out = sphere_surface(N, seed=8) * 1.01
+    oriented = orient_normals(out, estimate_normals(out, 16), scan, inward)
+    assert outward_share(out, oriented) <= 0.01
+    oriented = orient_normals(out, estimate_normals(out, 16), scan, scan)
+    assert outward_share(out, oriented) >= 0.99
+
+
+def test_a_cloud_larger_than_the_tree_limit_is_oriented_through_a_subset(monkeypatch):
+    monkeypatch.setattr(orient, "MST_MAX_POINTS", 1000)
+    pts = cube_surface(N, seed=9)
+    assert outward_share(pts, orient_normals(pts, estimate_normals(pts, 16))) >= 0.99
+
+
+def test_degenerate_clouds_do_not_fail():
+    assert orient_normals(np.empty((0, 3)), np.empty((0, 3))).shape == (0, 3)
+    one = orient_normals(np.array([[1.0, 0.0, 0.0]]), np.array([[-1.0, 0.0, 0.0]]))
+    assert one.shape == (1, 3)
+    with pytest.raises(ValueError):
+        orient_normals(np.zeros((3, 3)), np.zeros((2, 3)))
+
+
+@pytest.mark.parametrize("post_filter", ["none", "bilateral"])
+def test_consolidated_output_normals_point_outward(post_filter):
+    pts = sphere_surface(2000, seed=10, noise=0.005)
+    params = JobParams(mode="denoise", max_iterations=5, min_iterations=0, points=3000, post_filter=post_filter,
+                       subset_size=256, batch_size=1, seed=0)
+    result = consolidate(PointCloud(pts, None), params)
+    assert outward_share(result.points, result.normals) >= 0.99
+
+
+def test_consolidated_output_follows_the_scans_own_normals():
+    pts = sphere_surface(2000, seed=11)
+    params = JobParams(mode="denoise", max_iterations=5, min_iterations=0, points=3000, post_filter="none",
+                       subset_size=256, batch_size=1, seed=0)
+    result = consolidate(PointCloud(pts, -pts), params)     # a scan whose normals point inward
+    assert outward_share(result.points, result.normals) <= 0.01
