@@ -1,0 +1,127 @@
+"""Synthesis variants scored on one trained model (sharp case by default).
+
+    python -m benchmarks.quality.synthesis_check --iterations 2000
+    python -m benchmarks.quality.synthesis_check --model bench-out/sharp2000.pt --variants base,avg4
+
+Trains once for a fixed number of iterations (so the figures do not depend
+on the machine's speed or load), saves the EMA model, then synthesises
+the case's output size with each variant and prints the sharp criteria:
+
+* ``base``: the pipeline's own ``synthesise_output`` (post-filter off);
+* ``edge:F:W``: synthesise F times the points and keep the output size,
+  drawing points labelled sharp (in the output) W times as often: more
+  points on the edges, for edge recall;
+* ``avgK``: every output point is an input point plus its offset averaged
+  over about K subsets that contained it (the issue's "synthesis
+  averaging"): less noise, for precision.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from . import cases as cases_mod
+from .evaluate import build_truth, evaluate
+
+KEYS = ("f@0.005", "precision@0.005", "recall@0.005", "nerr_in_out", "dist_mean", "outlier_share")
+
+
+def _prepared(case: cases_mod.Case, iterations: int):
+    from selfsample.io import PointCloud
+    from selfsample.params import JobParams
+    from selfsample.pipeline import make_trainer, prepare
+
+    params = JobParams(mode=case.mode, time_budget=604800, max_iterations=iterations, min_iterations=iterations,
+                       points=case.target_points)
+    prep = prepare(PointCloud(points=case.points.copy(), normals=None), params)
+    return prep, make_trainer(prep)
+
+
+def _finish(prep, new: np.ndarray, n: int, seed: int) -> np.ndarray:
+    from selfsample.outliers import drop_outliers
+    from selfsample.strays import keep_supported
+
+    return keep_supported(drop_outliers(new, n), prep.unit, n, np.random.default_rng(seed))
+
+
+def edge_biased(prep, model, n: int, factor: float, weight: float, autocast: bool) -> np.ndarray:
+    from selfsample.labels import sharpness
+    from selfsample.synthesis import synthesise
+
+    rng = np.random.default_rng(7)
+    many = int(n * factor)
+    new = _finish(prep, synthesise(model, prep.unit, int(many * 1.03), prep.sampler(rng), prep.device,
+                                   autocast=autocast), many, 7)
+    score = sharpness(new.astype(np.float64), prep.params.k)
+    w = np.where(score > score.mean(), weight, 1.0)
+    return new[rng.choice(len(new), n, replace=False, p=w / w.sum())]
+
+
+@torch.no_grad()
+def averaged(prep, model, n: int, passes: int, autocast: bool) -> np.ndarray:
+    sampler = prep.sampler(np.random.default_rng(11))
+    points = torch.from_numpy(prep.unit.astype(np.float32)).to(prep.device)
+    model.eval()
+    groups, total = [], 0
+    while total < n * 1.03:
+        acc, count, drawn = np.zeros((len(prep.unit), 3)), np.zeros(len(prep.unit)), 0
+        while drawn < passes * min(len(prep.unit), n):
+            idx = sampler.sample_batch(4)[0]
+            with torch.autocast(prep.device.type, dtype=torch.bfloat16, enabled=autocast):
+                off = model(points[torch.from_numpy(idx).to(prep.device)]).float().cpu().numpy()
+            np.add.at(acc, idx.reshape(-1), off.reshape(-1, 3))
+            np.add.at(count, idx.reshape(-1), 1)
+            drawn += idx.size
+        seen = count > 0
+        groups.append(prep.unit[seen] + acc[seen] / count[seen, None])
+        total += int(seen.sum())
+    return _finish(prep, np.concatenate(groups), n, 1)
+
+
+def run_variant(name: str, prep, model, n: int, autocast: bool) -> np.ndarray:
+    from selfsample.pipeline import synthesise_output
+
+    if name == "base":
+        return synthesise_output(prep, model, n, autocast=autocast)[0]
+    if name.startswith("edge:"):
+        _, factor, weight = name.split(":")
+        return prep.frame.from_unit(edge_biased(prep, model, n, float(factor), float(weight), autocast))
+    if name.startswith("avg"):
+        return prep.frame.from_unit(averaged(prep, model, n, int(name[3:]), autocast))
+    raise SystemExit(f"unknown variant {name!r} (base, edge:F:W, avgK)")
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m benchmarks.quality.synthesis_check", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--case", default="sharp")
+    p.add_argument("--iterations", type=int, default=2000)
+    p.add_argument("--model", type=Path, help="saved EMA model: loaded if it exists, else trained and saved")
+    p.add_argument("--variants", default="base,edge:2:2,edge:3:4,avg4")
+    args = p.parse_args(argv)
+    case = cases_mod.build_case(args.case, cases_mod.data_dir())
+    truth = build_truth(case)
+    prep, trainer = _prepared(case, args.iterations)
+    model = trainer.ema.module
+    if args.model and args.model.exists():
+        model.load_state_dict(torch.load(args.model)["ema"])
+    else:
+        trainer.run()
+        if args.model:
+            args.model.parent.mkdir(parents=True, exist_ok=True)
+            torch.save({"ema": model.state_dict()}, args.model)
+    print("| variant | " + " | ".join(KEYS) + " |")
+    print("|---" * (len(KEYS) + 1) + "|")
+    for name in args.variants.split(","):
+        m = evaluate(case, truth, run_variant(name, prep, model, case.target_points, trainer.use_autocast),
+                     seed=0).measures
+        print(f"| {name} | " + " | ".join(f"{m.get(k, float('nan')):.4f}" for k in KEYS) + " |", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
