@@ -2,7 +2,8 @@
 # Sets up a fresh machine: a virtual environment in .venv with the project.
 #   bash scripts/setup.sh          # run the service:  .venv/bin/selfsample serve
 #   bash scripts/setup.sh --test   # also what the tests need (pytest extras,
-#                                  # Chromium for the browser tests, compose)
+#                                  # lint-imports, Chromium for the browser
+#                                  # tests, compose)
 # torch is installed first and pinned (2.13.0): on these machines that is a
 # CPU build from local disk, and later installs keep it instead of pulling
 # a multi-GB CUDA build. Set TORCH_SPEC to choose another build.
@@ -22,7 +23,7 @@ if [ "${1:-}" != "--test" ]; then
     exit 0
 fi
 
-"${PIP[@]}" -e ".[test,s3,bench]"
+"${PIP[@]}" -e ".[test,s3,bench,dev]"
 # System packages for the browser tests and the compose check (Debian).
 need=()
 [ -x /usr/bin/chromium ] || need+=(chromium)

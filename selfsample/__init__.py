@@ -6,6 +6,7 @@ Public surface, read top-down:
 * :mod:`selfsample.io`        read_scan / write_scan, ScanError
 * :mod:`selfsample.pipeline`  consolidate(): labels -> train -> synthesise
 * :mod:`selfsample.events`    ProgressEvent, StopReason, JobCanceled
+* :mod:`selfsample.cli`       the engine's own commands (consolidate, labels)
 """
 
 import os

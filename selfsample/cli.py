@@ -1,12 +1,14 @@
-"""The ``selfsample`` command line: consolidate, labels, serve, submit, gc.
+"""The engine's commands: ``consolidate`` and ``labels``, run in-process.
 
-``consolidate`` and ``labels`` run the engine in-process. ``serve``,
-``submit`` and ``gc`` belong to the service and are imported only when asked
-for, so the engine never depends on HTTP or Redis.
+``python -m selfsample.cli`` runs just these, so the engine alone stays
+usable. The ``selfsample`` console command (:mod:`service.cli`) adds
+``serve``, ``submit`` and ``gc`` on top: it is built above every layer, so
+nothing here knows HTTP or Redis exist.
 
-Job options are generated from :class:`selfsample.params.JobParams`, the
-same model the API and the worker validate with, so a flag, a form field
-and a stored job parameter always share one name and one rule.
+Job options are generated from :class:`selfsample.params.JobParams` by
+:mod:`selfsample.options`, the same model the API and the worker validate
+with, so a flag, a form field and a stored job parameter always share one
+name and one rule.
 """
 
 from __future__ import annotations
@@ -18,57 +20,8 @@ import time
 from pathlib import Path
 from typing import Any, Sequence
 
-from pydantic import ValidationError
-
-from selfsample.params import JobParams
-
-def add_job_options(parser: argparse.ArgumentParser, exclude: frozenset[str] = frozenset()) -> list[str]:
-    """One ``--flag`` per JobParams field (``time_budget`` -> ``--time-budget``);
-    returns the field names added. ``selfsample submit`` uses it too.
-
-    Every default is None so that only what the user typed reaches the model,
-    which then applies its own defaults and validation.
-    """
-    group = parser.add_argument_group("job parameters (see JobParams)")
-    names = []
-    for name, field in JobParams.model_fields.items():
-        if name in exclude:
-            continue
-        names.append(name)
-        flag = "--" + name.replace("_", "-")
-        help_text = (field.description or "").replace("%", "%%")   # argparse formats help with %
-        if field.annotation in (bool, bool | None):
-            # Paired flags (--x / --no-x): a boolean that is on by default can be turned off.
-            group.add_argument(flag, dest=name, action=argparse.BooleanOptionalAction, default=None,
-                               help=help_text)
-            continue
-        default = field.default.value if hasattr(field.default, "value") else field.default
-        shown = f" (default: {default})" if default is not None else ""
-        group.add_argument(flag, dest=name, default=None, metavar=name.upper(), help=help_text + shown)
-    return names
-
-
-def job_params_from_args(args: argparse.Namespace) -> JobParams:
-    """JobParams from the parsed flags; raises ValidationError with reasons."""
-    given = {
-        name: getattr(args, name)
-        for name in JobParams.model_fields
-        if getattr(args, name, None) is not None
-    }
-    return JobParams.model_validate(given)
-
-
-def describe_validation_error(exc: ValidationError) -> str:
-    """'field: reason; field: reason' -- one line a person can act on."""
-    parts = []
-    for err in exc.errors():
-        where = ".".join(str(x) for x in err["loc"]) or "parameters"
-        parts.append(f"{where}: {err['msg']}")
-    return "; ".join(parts)
-
-
-class CliError(Exception):
-    """A problem with the user's input: printed as one line, exit code 2."""
+import selfsample
+from selfsample.options import CliError, add_job_options, check_writable, job_params_or_fail
 
 
 # ---- consolidate ---------------------------------------------------------
@@ -119,7 +72,7 @@ def cmd_consolidate(args: argparse.Namespace) -> int:
     from selfsample.io import read_scan, scan_format, write_scan
     from selfsample.pipeline import consolidate
 
-    params = _params_or_fail(args)
+    params = job_params_or_fail(args)
     scan_format(args.output)                         # unknown extension: fail before training
     check_writable(Path(args.output))                # so does a folder that is missing or read-only
     cloud = read_scan(args.input)
@@ -150,7 +103,7 @@ def cmd_labels(args: argparse.Namespace) -> int:
     from selfsample.io import read_scan, write_scan
     from selfsample.pipeline import label_cloud
 
-    params = _params_or_fail(args)
+    params = job_params_or_fail(args)
     if Path(args.output).suffix.lower() != ".ply":
         raise CliError("labels are written as a PLY vertex property: give an output ending in .ply")
     check_writable(Path(args.output))
@@ -165,45 +118,21 @@ def cmd_labels(args: argparse.Namespace) -> int:
     return 0
 
 
-def check_writable(path: Path) -> None:
-    """Fail before any work when ``path`` cannot be written (a run must not
-    train for its whole budget and then lose the result); ``selfsample
-    submit`` checks its ``-o`` with it before the upload."""
-    import os
-
-    folder = path.parent                             # Path("o.ply").parent is Path(".")
-    if folder.exists() and not folder.is_dir():
-        raise CliError(f"cannot write {path}: {folder} is not a folder")
-    if not folder.is_dir():
-        raise CliError(f"cannot write {path}: folder {folder} does not exist")
-    if path.is_dir():
-        raise CliError(f"cannot write {path}: it is a folder")
-    if not os.access(folder, os.W_OK) or (path.exists() and not os.access(path, os.W_OK)):
-        raise CliError(f"cannot write {path}: permission denied")
-
-
-def _params_or_fail(args: argparse.Namespace) -> JobParams:
-    try:
-        return job_params_from_args(args)
-    except ValidationError as exc:
-        raise CliError(f"invalid job parameters: {describe_validation_error(exc)}") from None
-
-
 # ---- the parser -------------------------------------------------------------
-def build_parser() -> argparse.ArgumentParser:
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        release = version("selfsample")
-    except PackageNotFoundError:                     # run from a source tree
-        release = "unknown"
+def root_parser() -> tuple[argparse.ArgumentParser, Any]:
+    """The ``selfsample`` program (name, description, ``--version``) and its
+    subcommand table, for the engine's commands and the umbrella's to join."""
     parser = argparse.ArgumentParser(
         prog="selfsample",
         description="Self-sampling point cloud consolidation (Metzer et al., TOG 2021).",
     )
-    parser.add_argument("--version", action="version", version=f"selfsample {release}")
+    parser.add_argument("--version", action="version", version=f"selfsample {selfsample.__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    return parser, sub
 
+
+def add_engine_commands(sub: Any) -> None:
+    """``consolidate`` and ``labels``."""
     p = sub.add_parser("consolidate", help="train on one scan and write the consolidated cloud")
     p.add_argument("input", help="input scan (.ply, .xyz, .txt, .pts, .csv)")
     p.add_argument("-o", "--output", required=True, help="output file; .ply or .xyz picks the format")
@@ -219,36 +148,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", default=None, help="seed of the k-means in sparse mode (default: 0)")
     p.set_defaults(func=cmd_labels)
 
-    _add_service_commands(sub)
+
+def build_parser() -> argparse.ArgumentParser:
+    """The engine alone: ``consolidate`` and ``labels``."""
+    parser, sub = root_parser()
+    add_engine_commands(sub)
     return parser
 
 
-def _add_service_commands(sub) -> None:
-    """serve, submit and gc live in the service and worker packages; load them lazily."""
-    try:
-        from service.serve import add_serve_parser
-        from service.client import add_submit_parser
-        from worker.gc_command import add_gc_parser
-    except ImportError as exc:  # engine installed without the service
-        missing = str(exc)
-        for name in ("serve", "submit", "gc"):
-            p = sub.add_parser(name, help=f"(unavailable: {missing})")
-            p.set_defaults(func=lambda args, m=missing: _unavailable(m))
-        return
-    add_serve_parser(sub)
-    add_submit_parser(sub)
-    add_gc_parser(sub)
-
-
-def _unavailable(reason: str) -> int:
-    print(f"selfsample: this command needs the service package ({reason})", file=sys.stderr)
-    return 2
-
-
-def main(argv: Sequence[str] | None = None) -> int:
+def run_command(args: argparse.Namespace) -> int:
+    """Run the parsed command; a bad input is one line and exit code 2, never a traceback."""
     from selfsample.io import ScanError
 
-    args = build_parser().parse_args(argv)
     try:
         return int(args.func(args) or 0)
     except (ScanError, CliError) as exc:
@@ -257,6 +168,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except RuntimeError as exc:                      # e.g. cuda asked for, none present
         print(f"selfsample: error: {exc}", file=sys.stderr)
         return 1
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m selfsample.cli``: the engine's commands only."""
+    return run_command(build_parser().parse_args(argv))
 
 
 if __name__ == "__main__":

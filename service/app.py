@@ -140,25 +140,19 @@ def _index_owners(svc: Services) -> None:
 
 
 def _mount_dashboard(app: FastAPI) -> None:
-    """The operators' dashboard and its preview route, where that part is installed."""
-    try:
-        from service.routes import preview
-    except ImportError:
-        pass
-    else:
-        app.include_router(preview.router)
-    try:
-        from service.dashboard import mount_dashboard
-    except ImportError:
-        return
+    """The operators' dashboard and its preview route."""
+    from service.dashboard import mount_dashboard
+    from service.routes import preview
+
+    app.include_router(preview.router)
     mount_dashboard(app)
 
 
 def _handle_s3_errors(app: FastAPI) -> None:
-    try:
-        from worker.storage_s3 import S3StorageError
-    except ImportError:
-        return
+    # worker.storage_s3 always imports: boto3, the optional extra, is loaded
+    # only when an s3:// storage is opened.
+    from worker.storage_s3 import S3StorageError
+
     app.add_exception_handler(S3StorageError, _storage_failed)
 
 

@@ -358,7 +358,7 @@ def _close_files(files: Any) -> None:
 
 
 def add_submit_parser(subparsers: Any) -> None:
-    """``selfsample submit SCAN --server URL ...`` (the lead's CLI calls this)."""
+    """``selfsample submit SCAN --server URL ...`` (:mod:`service.cli` wires it in)."""
     p = subparsers.add_parser(
         "submit",
         help="send a scan to a selfsample server (and wait for the result)",
@@ -377,7 +377,7 @@ def add_submit_parser(subparsers: Any) -> None:
     p.add_argument("--timeout", type=float, default=None, help="give up waiting after this many seconds")
     p.add_argument("--retries", type=int, default=6, help="retries on connection errors and 5xx (default 6)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
-    from selfsample.cli import add_job_options
+    from selfsample.options import add_job_options
 
     names = add_job_options(p)
     p.set_defaults(func=run_submit, _job_fields=names)
@@ -388,7 +388,7 @@ def run_submit(args: argparse.Namespace) -> int:
         print("selfsample submit: --server URL is required (or set SELFSAMPLE_SERVER)", file=sys.stderr)
         return EXIT_REJECTED
     params = {name: getattr(args, name) for name in args._job_fields if getattr(args, name) is not None}
-    from selfsample.cli import CliError, check_writable
+    from selfsample.options import CliError, check_writable
 
     try:
         if args.output:
@@ -486,15 +486,3 @@ class _ProgressBar:
             post["novelty"] = f"{progress['novelty']:.3g}"
         self.bar.set_postfix(post, refresh=False)
         self.bar.refresh()
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``python -m service.client submit ...`` (the same as ``selfsample submit``)."""
-    parser = argparse.ArgumentParser(prog="selfsample")
-    add_submit_parser(parser.add_subparsers(dest="command", required=True))
-    args = parser.parse_args(argv)
-    return args.func(args)
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -40,7 +40,7 @@ def _when(text: str) -> float:
 
 
 def add_gc_parser(subparsers: Any) -> None:
-    """``selfsample gc [--dry-run] [--now WHEN]`` (the umbrella CLI calls this)."""
+    """``selfsample gc [--dry-run] [--now WHEN]`` (:mod:`service.cli` wires it in)."""
     p = subparsers.add_parser(
         "gc",
         help="remove finished jobs older than SELFSAMPLE_RETENTION_DAYS (records and files)",

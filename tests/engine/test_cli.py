@@ -1,4 +1,6 @@
-"""The selfsample command line, run as a user runs it: a real subprocess."""
+"""The engine's own commands (consolidate, labels), run as a user runs them: a real
+subprocess of ``python -m selfsample.cli``, the engine alone (no service, no worker).
+The ``selfsample`` console command that adds serve/submit/gc: tests/service/test_cli.py."""
 
 import subprocess
 import sys
@@ -83,7 +85,7 @@ def test_labels_refuses_an_output_that_cannot_hold_labels(tmp_path, cube_xyz):
     assert ".ply" in r.stderr
 
 
-@pytest.mark.parametrize("command", [[], ["consolidate"], ["labels"], ["serve"], ["submit"]])
+@pytest.mark.parametrize("command", [[], ["consolidate"], ["labels"]])
 def test_help_of_the_program_and_of_every_subcommand_prints_and_exits_zero(command):
     r = selfsample(*command, "--help", timeout=60)
     assert r.returncode == 0, r.stderr

@@ -6,7 +6,6 @@ from __future__ import annotations
 import pytest
 from pydantic import ValidationError
 
-from selfsample.cli import build_parser
 from selfsample.params import JobParams
 
 
@@ -29,10 +28,3 @@ def test_http_and_https_urls_are_accepted_unchanged(url):
 def test_other_urls_are_refused_with_a_reason(url, reason):
     with pytest.raises(ValidationError, match=reason):
         JobParams(callback_url=url)
-
-
-def test_callback_url_is_a_submit_option_but_not_a_consolidate_one():
-    submit = build_parser().parse_args(["submit", "scan.ply", "--callback-url", "http://station/hook"])
-    assert submit.callback_url == "http://station/hook"
-    with pytest.raises(SystemExit):
-        build_parser().parse_args(["consolidate", "scan.ply", "-o", "out.ply", "--callback-url", "http://s/"])

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import signal
 import subprocess
@@ -24,12 +23,8 @@ JOB_OPTIONS = ["--max-iterations", "12", "--min-iterations", "0", "--eval-interv
 
 
 def selfsample(*args: str) -> list[str]:
-    """The ``selfsample`` console command; ``python -m service.*`` until the CLI wires them in."""
-    script = Path(sys.executable).parent / "selfsample"
-    if script.exists() and importlib.util.find_spec("selfsample.cli") is not None:
-        return [str(script), *args]
-    module = "service.serve" if args[0] == "serve" else "service.client"
-    return [sys.executable, "-m", module, *args]
+    """The ``selfsample`` console command (its entry, ``service.cli:main``, from this tree)."""
+    return [sys.executable, "-m", "service.cli", *args]
 
 
 @pytest.fixture(scope="module")

@@ -12,7 +12,7 @@ from typing import Iterator
 
 import pytest
 
-from selfsample.cli import main as selfsample_main
+from service.cli import main as selfsample_main
 from selfsample.io import write_scan
 
 from tests.conftest import REPO, TINY_JOB, cube_points, fast_settings, wait_until, write_cube

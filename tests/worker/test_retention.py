@@ -182,7 +182,7 @@ def gc_settings(service_settings):
 
 
 def _gc(settings, *args: str, **env: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "selfsample.cli", "gc", *args], cwd=REPO,
+    return subprocess.run([sys.executable, "-m", "service.cli", "gc", *args], cwd=REPO,
                           env={**subprocess_env(settings), **env}, capture_output=True, text=True, timeout=120)
 
 
