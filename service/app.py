@@ -2,9 +2,9 @@
 
 The app holds no job state of its own (records live in Redis, files in the
 storage), so any number of API processes can serve the same queue. Errors
-leave as JSON with a ``detail`` a person can read: a 4xx says what to fix, a
-lost Redis or storage is a 503 saying which, and nothing else ever shows a
-traceback (the log has it).
+leave as problem details (:mod:`service.problems`) with a ``detail`` a person
+can read: a 4xx says what to fix, a lost Redis or storage is a 503 saying
+which, and nothing else ever shows a traceback (the log has it).
 """
 
 from __future__ import annotations
@@ -14,9 +14,8 @@ import re
 from contextlib import asynccontextmanager
 from typing import AsyncIterator
 
-from fastapi import FastAPI, Request
+from fastapi import FastAPI, Request, Response
 from fastapi.middleware.cors import CORSMiddleware
-from fastapi.responses import JSONResponse
 from redis import Redis
 from redis.asyncio import Redis as AsyncRedis
 from redis.exceptions import ConnectionError as RedisConnectionError
@@ -28,9 +27,12 @@ from worker.records import JobRecords
 from worker.settings import Settings, get_settings
 from worker.storage import StorageError, StorageFull, open_storage
 
+from service import problems
 from service.context import Services
 from service.metrics import Metrics, MetricsMiddleware
+from service.problems import problem
 from service.routes import health, jobs
+from service.security_headers import SecurityHeadersMiddleware
 from service.uploads import sweep_stale_uploads
 
 log = logging.getLogger("selfsample.service")
@@ -40,6 +42,10 @@ Consolidates 3D point-cloud scans with *Self-Sampling for Neural Point Cloud
 Consolidation* (Metzer et al., 2021). POST a scan to `/v1/jobs`, follow the
 job at `/v1/jobs/{id}` (or its `/events` stream), download `/result`.
 Send the API key in the `X-API-Key` header.
+
+Every error answers with a problem (RFC 9457, `application/problem+json`):
+`detail` says what went wrong in one readable line, and a validation error
+also lists each invalid field in `errors`.
 """
 
 
@@ -75,13 +81,17 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         version=selfsample.__version__,
         description=DESCRIPTION,
         lifespan=lifespan,
+        docs_url=None,  # served from local files by service/api_docs.py, not a CDN
+        redoc_url=None,
     )
     app.state.settings = settings
     app.state.services = svc
+    app.add_middleware(SecurityHeadersMiddleware)
     app.add_middleware(MetricsMiddleware, metrics=svc.metrics)
     _allow_origins(app, settings.cors_origins)
     app.include_router(health.router)
     app.include_router(jobs.router)
+    problems.install(app)
     app.add_exception_handler(RedisConnectionError, _redis_down)
     app.add_exception_handler(RedisTimeoutError, _redis_down)
     app.add_exception_handler(StorageError, _storage_failed)
@@ -140,7 +150,8 @@ def _index_owners(svc: Services) -> None:
 
 
 def _mount_dashboard(app: FastAPI) -> None:
-    """The operators' dashboard and its preview route, where that part is installed."""
+    """The operators' dashboard, its preview route and the API docs pages (whose files
+    the dashboard's ``/static`` serves), where that part is installed."""
     try:
         from service.routes import preview
     except ImportError:
@@ -151,7 +162,10 @@ def _mount_dashboard(app: FastAPI) -> None:
         from service.dashboard import mount_dashboard
     except ImportError:
         return
+    from service.api_docs import mount_api_docs
+
     mount_dashboard(app)
+    mount_api_docs(app)
 
 
 def _handle_s3_errors(app: FastAPI) -> None:
@@ -162,22 +176,22 @@ def _handle_s3_errors(app: FastAPI) -> None:
     app.add_exception_handler(S3StorageError, _storage_failed)
 
 
-async def _redis_down(request: Request, exc: Exception) -> JSONResponse:
+async def _redis_down(request: Request, exc: Exception) -> Response:
     log.error("Redis unreachable: %s", exc)
-    return JSONResponse({"detail": "the job database (Redis) is unreachable; try again shortly"}, 503)
+    return problem(503, "the job database (Redis) is unreachable; try again shortly")
 
 
-async def _storage_failed(request: Request, exc: Exception) -> JSONResponse:
+async def _storage_failed(request: Request, exc: Exception) -> Response:
     log.error("storage failed: %s", exc)
-    return JSONResponse({"detail": f"the file storage failed: {exc}"}, 503)
+    return problem(503, f"the file storage failed: {exc}")
 
 
-async def _storage_full(request: Request, exc: Exception) -> JSONResponse:
+async def _storage_full(request: Request, exc: Exception) -> Response:
     log.error("storage full: %s", exc)
-    return JSONResponse({"detail": f"{exc}; nothing was queued, try again later"}, 507)
+    return problem(507, f"{exc}; nothing was queued, try again later")
 
 
-async def _method_not_allowed(request: Request, exc: Exception) -> JSONResponse:
+async def _method_not_allowed(request: Request, exc: Exception) -> Response:
     """405 whose Allow header lists every method of the path, from the OpenAPI paths:
     Starlette names only the methods of the first route that matched the path."""
     allowed: set[str] = set()
@@ -186,9 +200,10 @@ async def _method_not_allowed(request: Request, exc: Exception) -> JSONResponse:
         if re.fullmatch(pattern, request.url.path):
             allowed |= {m.upper() for m in operations}
     headers = {"Allow": ", ".join(sorted(allowed))} if allowed else getattr(exc, "headers", None)
-    return JSONResponse({"detail": "Method Not Allowed"}, 405, headers=headers)
+    allow = f" (this path allows {headers['Allow']})" if allowed else ""
+    return problem(405, f"{request.method} is not allowed here{allow}", headers=headers)
 
 
-async def _unexpected(request: Request, exc: Exception) -> JSONResponse:
+async def _unexpected(request: Request, exc: Exception) -> Response:
     log.exception("unhandled error on %s %s", request.method, request.url.path)
-    return JSONResponse({"detail": "internal server error; the server log has the details"}, 500)
+    return problem(500, "internal server error; the server log has the details")

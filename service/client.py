@@ -79,7 +79,8 @@ class JobFailed(Exception):
 
 
 def reason_of(response: httpx.Response) -> str:
-    """The server's ``detail`` as one readable line (FastAPI errors are strings or lists)."""
+    """The server's ``detail`` as one readable line: a problem's ``detail`` is one already
+    (the list branch reads servers from before problem details, whose 422 listed the fields)."""
     try:
         detail = response.json().get("detail")
     except Exception:

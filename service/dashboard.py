@@ -3,7 +3,9 @@
 The dashboard is plain ES modules and vendored three.js served from
 ``service/static`` by the API process itself, so it works on a site network
 with no internet and needs no build step. It talks to the same ``/v1`` API
-a station uses, with the same API key.
+a station uses, with the same API key. Its page carries a strict
+Content-Security-Policy (:mod:`service.security_headers`): scripts and styles
+from this server only, and no inline code but the import map.
 
 The submit form is generated from :func:`param_fields`, which reads the
 :class:`~selfsample.params.JobParams` model the API validates with: a new
@@ -22,6 +24,8 @@ from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel
 
 from selfsample.params import MODE_DEFAULTS, JobParams, ModeDefaults
+
+from service.security_headers import page_policy
 
 STATIC_DIR = Path(__file__).parent / "static"
 
@@ -130,9 +134,14 @@ def mount_dashboard(app: FastAPI) -> None:
         """The job parameters with defaults, limits and help, for the submit form."""
         return form
 
+    # scripts only from here, plus the page's inline import map (by its hash)
+    csp = page_policy((STATIC_DIR / "index.html").read_text(encoding="utf-8"))
+
     @app.get("/", include_in_schema=False)
     def dashboard_page() -> FileResponse:
         # no-cache: a new release's page (and so its module URLs) is picked up at once
-        return FileResponse(STATIC_DIR / "index.html", headers={"Cache-Control": "no-cache"})
+        return FileResponse(
+            STATIC_DIR / "index.html", headers={"Cache-Control": "no-cache", "Content-Security-Policy": csp}
+        )
 
     app.mount("/static", RevalidatedStaticFiles(directory=STATIC_DIR), name="static")

@@ -28,7 +28,9 @@ CHUNK = 1024 * 1024
 DOWNLOAD_RESPONSES = {
     206: {"description": "the requested byte range (local storage; `Range: bytes=a-b`)"},
     304: {"description": "`If-None-Match` names the file's ETag: the caller has it already"},
-    416: {"description": "the requested range starts past the end of the file"},
+    # Starlette's own answer, empty text/plain rather than a problem (service/problems.py)
+    416: {"description": "the requested range starts past the end of the file (`Content-Range: bytes */size`)",
+          "content": {"text/plain": {}}},
 }
 
 

@@ -40,13 +40,15 @@ router = APIRouter(prefix="/v1", tags=["jobs"], dependencies=[Depends(require_ap
 
 
 def _inline(schema: dict[str, Any]) -> dict[str, Any]:
-    """JobParams' JSON schema with its ``$defs`` references resolved in place (for OpenAPI)."""
+    """JobParams' JSON schema with its ``$defs`` references resolved in place (for OpenAPI);
+    a reference's siblings (``mode``'s default and description) are kept."""
     defs = schema.pop("$defs", {})
 
     def walk(node: Any) -> Any:
         if isinstance(node, dict):
             if "$ref" in node:
-                return walk(copy.deepcopy(defs[node["$ref"].rsplit("/", 1)[-1]]))
+                target = walk(copy.deepcopy(defs[node["$ref"].rsplit("/", 1)[-1]]))
+                return {**target, **{k: walk(v) for k, v in node.items() if k != "$ref"}}
             return {k: walk(v) for k, v in node.items()}
         if isinstance(node, list):
             return [walk(v) for v in node]
@@ -75,11 +77,16 @@ def _upload_body() -> dict[str, Any]:
     }
 
 
-ERRORS = {
-    401: {"description": "missing or invalid API key"},
+# Each route documents the errors it can answer (all of them problems, service/problems.py).
+AUTH = {401: {"description": "missing or invalid API key"}}
+FOUND = {
     404: {"description": "no such job (or another key's)"},
-    409: {"description": "the job is not in a state that allows this"},
     410: {"description": "the job expired: retention removed it (the reason is in detail)"},
+}
+ERRORS = {**AUTH, **FOUND, 409: {"description": "the job is not in a state that allows this"}}
+RETRY_AFTER = {
+    "description": "seconds until polling the job is worth it; only while it is queued or running",
+    "schema": {"type": "integer"},
 }
 
 
@@ -107,12 +114,27 @@ def _retry_after(response: Response, state: JobState) -> None:
     response_model=JobView,
     openapi_extra=_upload_body(),
     responses={
-        **ERRORS,
+        202: {
+            "description": "the job, queued (or, for a retried Idempotency-Key, the job it made)",
+            "headers": {
+                "Location": {"description": "the job's URL", "required": True, "schema": {"type": "string"}},
+                "Retry-After": RETRY_AFTER,
+                "Idempotent-Replayed": {
+                    "description": "`true` when this answers an earlier POST with the same Idempotency-Key",
+                    "schema": {"type": "string", "enum": ["true"]},
+                },
+            },
+        },
+        **AUTH,
         400: {"description": "malformed multipart body"},
+        409: {"description": "a request with this Idempotency-Key is still being processed"},
         413: {"description": "upload larger than the server's limit"},
         415: {"description": "not a multipart/form-data request"},
         422: {"description": "invalid parameters or unusable scan (the reason is in detail)"},
-        429: {"description": "this API key already has the most active jobs the server allows"},
+        429: {
+            "description": "this API key already has the most active jobs the server allows",
+            "headers": {"Retry-After": {"description": "seconds to wait", "schema": {"type": "integer"}}},
+        },
         507: {"description": "the server's disk is full; nothing was queued"},
     },
 )
@@ -228,7 +250,7 @@ def _create(svc: Services, job_id: str, checked: CheckedUpload, fingerprint: str
 # -- read ---------------------------------------------------------------------
 
 
-@router.get("/jobs", response_model=JobList, responses=ERRORS)
+@router.get("/jobs", response_model=JobList, responses=AUTH)
 def list_jobs(
     request: Request,
     caller: Caller = Depends(require_caller),
@@ -244,7 +266,8 @@ def list_jobs(
                    scope="own" if owner else "all")
 
 
-@router.get("/jobs/{job_id}", response_model=JobView, responses=ERRORS)
+@router.get("/jobs/{job_id}", response_model=JobView,
+            responses={200: {"headers": {"Retry-After": RETRY_AFTER}}, **AUTH, **FOUND})
 def get_job(request: Request, response: Response, job_id: str) -> JobView:
     """State, progress, parameters, input and result summaries, and the error if it failed."""
     record = _get(services(request), job_id)
@@ -254,7 +277,7 @@ def get_job(request: Request, response: Response, job_id: str) -> JobView:
 
 @router.get(
     "/jobs/{job_id}/events",
-    responses={**ERRORS, 200: {"content": {"text/event-stream": {}}, "description": "SSE stream"}},
+    responses={**AUTH, **FOUND, 200: {"content": {"text/event-stream": {}}, "description": "SSE stream"}},
 )
 def job_event_stream(
     request: Request,

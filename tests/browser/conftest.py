@@ -127,18 +127,41 @@ class PageErrors(list):
     """Uncaught errors in the page's scripts: any of them fails the test."""
 
 
+# Chromium reports each thing the page's Content-Security-Policy blocked as a
+# console error ("Refused to load ... because it violates ..."); the event
+# listener catches the rest (a blocked style attribute, worker, eval).
+REPORT_CSP_VIOLATIONS = """
+document.addEventListener("securitypolicyviolation", (e) =>
+  console.error(`CSP violation: ${e.violatedDirective} blocked ${e.blockedURI || "inline"}`));
+"""
+
+
+def watch_csp(pg) -> list[str]:
+    """The page's Content-Security-Policy violations, as they happen (call before goto)."""
+    violations: list[str] = []
+    pg.add_init_script(REPORT_CSP_VIOLATIONS)
+    pg.on("console", lambda m: m.type == "error" and (
+        "Content Security Policy" in m.text or "CSP violation" in m.text) and violations.append(m.text))
+    return violations
+
+
 @pytest.fixture
 def page(browser, dashboard):
-    """A fresh tab that already holds the API key, the way an operator's session would."""
+    """A fresh tab that already holds the API key, the way an operator's session would.
+
+    The test fails on an uncaught script error, or on anything the page's CSP blocked.
+    """
     context = browser.new_context(viewport={"width": 1400, "height": 1000}, accept_downloads=True)
     context.add_init_script(f"sessionStorage.setItem('selfsample.apiKey', {API_KEY!r});")
     pg = context.new_page()
     errors = PageErrors()
     pg.on("pageerror", lambda exc: errors.append(str(exc)))
     pg.errors = errors
+    violations = watch_csp(pg)
     yield pg
     context.close()
     assert not errors, f"uncaught errors in the dashboard's scripts: {errors}"
+    assert not violations, f"the dashboard broke its Content-Security-Policy: {violations}"
 
 
 @pytest.fixture

@@ -161,7 +161,7 @@ def test_bad_file_shows_the_servers_reason_by_the_file_picker(page, dashboard, t
     page.click("#submit-job")
     error = page.locator("#file-error")
     expect(error).not_to_be_empty()
-    assert error.inner_text() == api_answer.json()["detail"][0]["msg"]
+    assert error.inner_text() == api_answer.json()["errors"][0]["msg"]
     assert "notes.xyz" in error.inner_text()
     assert page.url.endswith("#/new")
     assert job_count(dashboard) == before

@@ -34,11 +34,12 @@ class LiveAPI:
         return Path(self.settings.work_dir) / "uploads"
 
 
-def serve_app(settings) -> LiveAPI:
+def serve_app(settings, app=None) -> LiveAPI:
+    """``create_app(settings)`` (or an ``app`` made from it) on a free loopback port."""
     from service.app import create_app
 
     port = free_port()
-    config = uvicorn.Config(create_app(settings), host="127.0.0.1", port=port, log_level="warning")
+    config = uvicorn.Config(app or create_app(settings), host="127.0.0.1", port=port, log_level="warning")
     server = uvicorn.Server(config)
     thread = threading.Thread(target=server.run, daemon=True)
     thread.start()

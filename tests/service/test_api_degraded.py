@@ -35,6 +35,8 @@ def test_job_routes_answer_503_with_a_reason_and_keep_no_upload(api_without_redi
         assert c.get("/metrics").status_code == 200
     assert listing.status_code == 503 and "Redis" in listing.json()["detail"]
     assert posted.status_code == 503 and "Redis" in posted.json()["detail"]
+    assert listing.headers["content-type"] == "application/problem+json"
+    assert listing.json()["status"] == 503 and listing.json()["title"] == "Service Unavailable"
     staging = api_without_redis.staging_dir
     assert not staging.exists() or os.listdir(staging) == []
     jobs = api_without_redis.storage_root / "jobs"

@@ -63,7 +63,8 @@ def test_expired_job_answers_410_with_the_reason_to_its_owner_and_the_operator(a
 def test_expired_job_is_404_to_another_key_like_any_unknown_id(api, expired_job):
     with api.client(OTHER) as c:
         r = c.get(f"/v1/jobs/{expired_job['id']}")
-    assert r.status_code == 404 and r.json() == {"detail": f"no job {expired_job['id']!r}"}
+    assert r.status_code == 404
+    assert r.json() == {"type": "about:blank", "title": "Not Found", "status": 404, "detail": f"no job {expired_job['id']!r}"}
 
 
 def test_expired_job_is_gone_from_list_and_storage_while_newer_ones_stay(api, expired_job):

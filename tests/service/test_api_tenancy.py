@@ -82,6 +82,11 @@ def test_every_job_route_serves_owner_and_operator_and_is_404_to_another_key(
     assert r.headers["content-type"] == missing.headers["content-type"]
 
 
+def not_found(job_id: str) -> dict:
+    """The one 404 a job route answers, the same problem for an unknown id and another key's."""
+    return {"type": "about:blank", "title": "Not Found", "status": 404, "detail": f"no job {job_id!r}"}
+
+
 def test_every_job_route_in_the_schema_is_404_to_another_key(api, owned_job):
     """Read from the OpenAPI paths, so a route added later is covered without touching this test."""
     job_id = owned_job["id"]
@@ -95,7 +100,7 @@ def test_every_job_route_in_the_schema_is_404_to_another_key(api, owned_job):
             path = re.sub(r"\{[^}]+\}", "x", template.replace("{job_id}", job_id))
             for method in operations:
                 r = c.request(method.upper(), path)
-                assert r.status_code == 404 and r.json() == {"detail": f"no job {job_id!r}"}, (method, template, r.text)
+                assert r.status_code == 404 and r.json() == not_found(job_id), (method, template, r.text)
                 tried.append(f"{method} {template}")
     assert len(tried) >= 7, tried
     with api.client(OWNER) as c:

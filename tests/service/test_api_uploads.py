@@ -42,8 +42,7 @@ def _post(api, files=None, data=None, **kwargs):
 
 
 def _reason(response) -> str:
-    detail = response.json()["detail"]
-    return detail if isinstance(detail, str) else " | ".join(e["msg"] for e in detail)
+    return response.json()["detail"]
 
 
 @pytest.mark.parametrize(
@@ -79,7 +78,7 @@ def test_unusable_scan_gets_422_with_the_reason_and_leaves_nothing(api, nothing_
 def test_invalid_parameters_get_422_naming_the_field(api, nothing_left_behind, ply, fields, expected):
     r = _post(api, files={"file": ("cube.ply", ply)}, data={**TINY_JOB, **fields})
     assert r.status_code == 422, r.text
-    assert expected in _reason(r) or any(expected in e["loc"] for e in r.json()["detail"])
+    assert expected in _reason(r) or any(expected in e["loc"] for e in r.json()["errors"])
 
 
 def test_missing_file_field_gets_422(api, nothing_left_behind, ply):

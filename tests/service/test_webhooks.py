@@ -81,10 +81,11 @@ def test_callback_host_not_allowed_is_refused_at_submission_with_the_reason(api,
         r = c.post("/v1/jobs", files={"file": ("cube.ply", scan)},
                    data={**TINY_JOB, "callback_url": "http://169.254.169.254/latest/meta-data"})
         assert r.status_code == 422
-        (error,) = r.json()["detail"]
+        (error,) = r.json()["errors"]
         assert error["loc"] == ["body", "callback_url"] and "'169.254.169.254' is not one" in error["msg"]
+        assert error["field"] == "callback_url" and error["msg"] in r.json()["detail"]
         ftp = c.post("/v1/jobs", files={"file": ("cube.ply", scan)}, data={**TINY_JOB, "callback_url": "ftp://x/"})
-        assert ftp.status_code == 422 and ftp.json()["detail"][0]["loc"] == ["body", "callback_url"]
+        assert ftp.status_code == 422 and ftp.json()["errors"][0]["loc"] == ["body", "callback_url"]
         cube = tmp_path / "cube.ply"
         cube.write_bytes(scan)
         code = selfsample_main(["submit", str(cube), "--server", api.url, "--api-key", "test-key",

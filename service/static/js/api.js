@@ -57,16 +57,18 @@ const STATUS_MESSAGES = {
   429: "The server is busy; try again in a moment",
 };
 
-// FastAPI/pydantic validation errors look like
-// {detail: [{loc: ["body", "points"], msg: "..."}]}; turn them into
-// {points: "..."} and one summary line.
-function fieldsFromDetail(detail) {
+// Every error is a problem (RFC 9457): {type, title, status, detail, errors?}.
+// `detail` is one readable line; a validation error also lists its fields:
+// {errors: [{field: "points", loc: ["body", "points"], msg: "..."}]}, which
+// become {points: "..."} for the form. (A list in `detail` is what servers
+// before problem details sent; it is read the same way.)
+function fieldsFromErrors(errors) {
   const fields = {};
-  if (!Array.isArray(detail)) return fields;
-  for (const item of detail) {
+  if (!Array.isArray(errors)) return fields;
+  for (const item of errors) {
     if (!item || typeof item !== "object") continue;
-    const loc = Array.isArray(item.loc) ? item.loc.filter((p) => p !== "body" && p !== "query") : [];
-    const name = loc.length ? String(loc[loc.length - 1]) : "_form";
+    const loc = Array.isArray(item.loc) ? item.loc.filter((p) => !["body", "query", "path", "header"].includes(p)) : [];
+    const name = item.field ? String(item.field).split(".")[0] : loc.length ? String(loc[0]) : "_form";
     const msg = String(item.msg || "invalid value").replace(/^Value error, /, "");
     fields[name] = fields[name] ? `${fields[name]}; ${msg}` : msg;
   }
@@ -75,17 +77,12 @@ function fieldsFromDetail(detail) {
 
 function detailText(body) {
   if (!body || typeof body !== "object") return null;
-  const d = body.detail ?? body.error ?? body.message;
-  if (typeof d === "string") return d;
-  if (d && typeof d === "object" && !Array.isArray(d)) return d.message || d.reason || d.msg || null;
-  return null;
+  const d = body.detail ?? body.title;
+  return typeof d === "string" && d ? d : null;
 }
 
 export function errorFromResponse(status, body) {
-  const fields = fieldsFromDetail(body && body.detail);
-  if (body && body.detail && typeof body.detail === "object" && !Array.isArray(body.detail) && body.detail.fields) {
-    Object.assign(fields, body.detail.fields);
-  }
+  const fields = fieldsFromErrors(body && (Array.isArray(body.errors) ? body.errors : body.detail));
   let message = detailText(body);
   if (!message && Object.keys(fields).length) {
     message = Object.entries(fields)
