@@ -11,12 +11,11 @@ Public surface, read top-down:
 import os
 
 # OpenMP threads that spin while they wait collapse when the CPU is shared
-# (a worker beside the API, Redis, other workers): one training step at
-# subset 2048 took 8.1 s with torch's default spinning and 0.40 s with
-# passive waiting, on 2 cores under a load of ~6 (python -m
-# benchmarks.bench_contention: 5.1 s vs 0.43 s). It must be set before torch loads, and
-# every engine entry point imports this package first. An explicit setting
-# in the environment wins.
+# (a worker beside the API, Redis, other workers): a training step is many
+# times slower than with passive waiting (the README's "Shared CPUs" figure,
+# from python -m benchmarks.speed.contention). It must be set before torch
+# loads, and every engine entry point imports this package first. An explicit
+# setting in the environment wins.
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 __version__ = "0.1.0"

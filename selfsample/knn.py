@@ -3,10 +3,10 @@
 Neighbour search is the hot path of every iteration (grouping in the
 network and both directions of the Chamfer loss). Indices carry no
 gradient, so they are found outside autograd and only the gathered
-coordinates enter the graph. On CPU a kd-tree beats a dense distance
-matrix by an order of magnitude at a few thousand points (measured by
-``benchmarks/bench_speed.py``); on CUDA a chunked ``cdist`` + ``topk`` keeps
-memory bounded and saturates the device.
+coordinates enter the graph. On CPU a kd-tree does far less work than a
+dense distance matrix at a few thousand points (``python -m
+benchmarks.speed.training`` times the whole step); on CUDA a chunked
+``cdist`` + ``topk`` keeps memory bounded and saturates the device.
 """
 
 from __future__ import annotations

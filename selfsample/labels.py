@@ -16,11 +16,11 @@ sampler uses them to over-represent positive points in the targets.
 
 "The k nearest neighbours" include the point itself, as the reference's
 ``knn(x, x, k)`` does. Points are first put in kd-tree leaf order (nearby
-points adjacent, which makes the kNN query 2-3x faster at 1M points), then
+points adjacent in memory, which speeds the kNN query up on large clouds), then
 processed in chunks: a neighbour query on all cores, a (chunk, k, 3) gather
 and a batched 3x3 eigen-decomposition. Memory is the int32 (N, k) neighbour
-table plus about 30 MB per chunk. ``benchmarks/bench_labels.py`` prints the
-seconds at 100k and 1M points.
+table plus about 30 MB per chunk. ``python -m benchmarks.speed.labels``
+prints the seconds at 100k and 1M points.
 """
 
 from __future__ import annotations

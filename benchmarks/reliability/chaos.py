@@ -323,7 +323,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     from benchmarks.reliability.stack import Stack
-    from tests.conftest import write_cube
+    from tests.support.shapes import write_cube
 
     rng = random.Random(args.seed)
     with tempfile.TemporaryDirectory(prefix="chaos-") as tmp, Stack(Path(tmp), max_retries=args.kills + 2) as stack:

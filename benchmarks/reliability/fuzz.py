@@ -157,7 +157,7 @@ def fuzz_upload(seconds: float, workdir: Path, seed: int) -> dict:
 
     from benchmarks.reliability import corpus
     from benchmarks.reliability.stack import Stack
-    from tests.conftest import TINY_JOB
+    from tests.support.jobs import TINY_JOB
 
     rng = random.Random(seed)
     seeds = corpus.seeds()

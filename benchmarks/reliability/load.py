@@ -128,7 +128,9 @@ async def _drive(base: str, ids: list[str], running: list[str], seconds: float, 
 
 def run(seconds: float, pollers: int, streams: int, workers: int, jobs: int, hold: float) -> dict:
     from benchmarks.reliability.stack import Stack
-    from tests.conftest import TINY_JOB, wait_until, write_cube
+    from tests.support.jobs import TINY_JOB
+    from tests.support.shapes import write_cube
+    from tests.support.waiting import wait_until
 
     job = {**TINY_JOB, "max_iterations": "1000000", "min_iterations": "1000000",
            "time_budget": str(int(seconds + 30))}

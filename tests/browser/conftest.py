@@ -24,8 +24,9 @@ import httpx
 import numpy as np
 import pytest
 
-from tests.conftest import TINY_JOB, write_cube
-from tests.service.conftest import LiveAPI, serve_app, stop_app, wait_for_state
+from tests.support.api import LiveAPI, serve_app, stop_app, wait_for_state
+from tests.support.jobs import TINY_JOB
+from tests.support.shapes import write_cube
 
 API_KEY = "test-key"
 

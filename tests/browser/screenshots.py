@@ -21,8 +21,11 @@ import httpx
 import numpy as np
 
 from tests.browser.conftest import API_KEY, CHROMIUM_ARGS, chromium_path
-from tests.conftest import REPO, WorkerFactory, fast_settings, start_redis
-from tests.service.conftest import serve_app, stop_app, wait_for_state
+from tests.support import REPO
+from tests.support.api import serve_app, stop_app, wait_for_state
+from tests.support.redis_server import start_redis
+from tests.support.settings import fast_settings
+from tests.support.workers import WorkerFactory
 
 MAX_BYTES = 400 * 1024
 

@@ -11,7 +11,7 @@ from playwright.sync_api import expect
 
 from selfsample.io import read_scan
 from tests.browser.conftest import API_KEY, image_of, pixel_spread
-from tests.conftest import TINY_JOB
+from tests.support.jobs import TINY_JOB
 
 pytestmark = pytest.mark.slow
 

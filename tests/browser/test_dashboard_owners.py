@@ -6,8 +6,10 @@ import pytest
 from playwright.sync_api import expect
 
 from service.auth import key_id
-from tests.conftest import TINY_JOB, fast_settings, write_cube
-from tests.service.conftest import serve_app, stop_app
+from tests.support.api import serve_app, stop_app
+from tests.support.jobs import TINY_JOB
+from tests.support.settings import fast_settings
+from tests.support.shapes import write_cube
 
 pytestmark = pytest.mark.slow
 

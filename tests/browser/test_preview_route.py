@@ -8,7 +8,7 @@ from scipy.spatial import cKDTree
 
 from selfsample.io import read_scan
 from service.routes.preview import MAX_PREVIEW_POINTS, subsample
-from tests.conftest import cube_points
+from tests.support.shapes import cube_points
 
 pytestmark = pytest.mark.slow
 

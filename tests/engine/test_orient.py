@@ -14,7 +14,7 @@ from selfsample.orient import orient_normals
 from selfsample.params import JobParams
 from selfsample.pipeline import consolidate
 
-from tests.engine.conftest import cube_surface
+from tests.support.shapes import cube_surface
 
 N = 3000
 

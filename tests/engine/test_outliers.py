@@ -4,7 +4,7 @@ import numpy as np
 
 from selfsample.outliers import MAX_SHARE, drop_outliers, inlier_mask
 
-from tests.engine.conftest import cube_surface
+from tests.support.shapes import cube_surface
 
 
 def sphere(n: int, rng: np.random.Generator) -> np.ndarray:

@@ -13,7 +13,7 @@ from selfsample.io import PointCloud
 from selfsample.params import JobParams
 from selfsample.pipeline import consolidate
 
-from tests.engine.conftest import cube_distance, cube_surface, near_edge_share
+from tests.support.shapes import cube_distance, cube_surface, near_edge_share
 
 NOISE = 0.02
 
@@ -81,19 +81,6 @@ def test_few_positives_fall_back_to_uniform_subsets():
     assert result.points.shape == (500, 3)
 
 
-def test_strays_far_from_every_input_point_are_removed():
-    from selfsample.strays import keep_supported, support_ratio
-
-    rng = np.random.default_rng(0)
-    surface = cube_surface(3000, seed=9)
-    strays = rng.uniform(-0.5, 0.5, (50, 3))          # deep inside the cube
-    candidates = np.vstack([surface[:1000] + rng.normal(0, 0.005, (1000, 3)), strays])
-    kept = keep_supported(candidates, surface, 1000, rng)
-    assert kept.shape == (1000, 3)
-    assert (support_ratio(kept, surface) <= 1.5).all()
-    assert not np.isin(kept, strays).all(axis=1).any()
-
-
 def test_outliers_of_the_input_are_removed_before_training_and_never_reach_the_output():
     rng = np.random.default_rng(1)
     cube = cube_surface(3000, noise=0.01, seed=11)
@@ -137,12 +124,3 @@ def test_even_density_output_is_more_evenly_dense_than_without():
     plain = consolidate(PointCloud(cube, None), JobParams(**common, even_density=False))
     assert even.points.shape == plain.points.shape == (4000, 3)
     assert spread(even.points) < 0.8 * spread(plain.points)
-
-
-def test_unknown_post_filter_is_a_validation_error():
-    from pydantic import ValidationError
-
-    with pytest.raises(ValidationError, match="post_filter"):
-        JobParams(post_filter="median")
-    with pytest.raises(ValidationError, match="post_filter_passes"):
-        JobParams(post_filter_passes=0)

@@ -5,7 +5,7 @@ import pytest
 
 from selfsample.postfilter import bilateral_filter
 
-from tests.engine.conftest import cube_distance, cube_surface
+from tests.support.shapes import cube_distance, cube_surface
 
 
 def noisy_sphere(n: int, noise: float, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:

@@ -5,7 +5,7 @@ from selfsample.network import Generator
 from selfsample.sampling import SubsetSampler
 from selfsample.synthesis import synthesise
 
-from tests.engine.conftest import cube_surface
+from tests.support.shapes import cube_surface
 
 
 def test_synthesis_returns_exactly_the_requested_count_in_chunks():

@@ -7,7 +7,7 @@ import torch
 from selfsample.events import Stage, StopReason
 from selfsample.train import TrainConfig, Trainer, pick_device
 
-from tests.engine.conftest import cube_surface
+from tests.support.shapes import cube_surface
 
 
 def config(**over) -> TrainConfig:

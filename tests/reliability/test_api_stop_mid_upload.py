@@ -20,8 +20,11 @@ from redis import Redis
 
 from worker import queue as jobqueue
 
-from tests.conftest import TINY_JOB, cube_points, wait_until
-from tests.reliability.conftest import api_process, tree
+from tests.support.api import api_process
+from tests.support.files import tree
+from tests.support.jobs import TINY_JOB
+from tests.support.shapes import cube_points
+from tests.support.waiting import wait_until
 
 pytestmark = pytest.mark.slow
 

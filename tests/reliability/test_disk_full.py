@@ -15,8 +15,12 @@ from typing import Iterator
 
 import pytest
 
-from tests.conftest import TINY_JOB, WorkerFactory, fast_settings, write_cube
-from tests.reliability.conftest import serve_app, stop_app, tree, wait_for_state
+from tests.support.api import serve_app, stop_app, wait_for_state
+from tests.support.files import tree
+from tests.support.jobs import TINY_JOB
+from tests.support.settings import fast_settings
+from tests.support.shapes import write_cube
+from tests.support.workers import WorkerFactory
 
 pytestmark = pytest.mark.slow
 

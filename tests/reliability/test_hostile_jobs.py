@@ -7,8 +7,10 @@ import numpy as np
 import pytest
 
 from selfsample.io import write_scan
-from tests.conftest import TINY_JOB, cube_points, wait_until
-from tests.reliability.conftest import wait_for_state
+from tests.support.api import wait_for_state
+from tests.support.jobs import TINY_JOB
+from tests.support.shapes import cube_points
+from tests.support.waiting import wait_until
 
 pytestmark = pytest.mark.slow
 

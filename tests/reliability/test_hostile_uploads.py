@@ -18,8 +18,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from benchmarks.reliability.corpus import HOSTILE_NAMES, MUTATIONS, multipart, seeds, with_extension
-from tests.conftest import TINY_JOB
-from tests.reliability.conftest import tree
+from tests.support.files import tree
+from tests.support.jobs import TINY_JOB
 
 SEEDS = seeds()
 EXAMPLES = settings(max_examples=150, deadline=None, derandomize=True,

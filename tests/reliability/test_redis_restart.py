@@ -12,7 +12,10 @@ import time
 
 import pytest
 
-from tests.conftest import TINY_JOB, fast_settings, wait_until, write_cube
+from tests.support.jobs import TINY_JOB
+from tests.support.settings import fast_settings
+from tests.support.shapes import write_cube
+from tests.support.waiting import wait_until
 
 pytestmark = pytest.mark.slow
 

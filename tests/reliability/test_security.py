@@ -18,8 +18,10 @@ import pytest
 
 from selfsample.io import write_scan
 from service.auth import key_id, matches_any
-from tests.conftest import TINY_JOB, cube_points, fast_settings, write_cube
-from tests.reliability.conftest import serve_app, stop_app
+from tests.support.api import serve_app, stop_app
+from tests.support.jobs import TINY_JOB
+from tests.support.settings import fast_settings
+from tests.support.shapes import cube_points, write_cube
 
 PUBLIC = {("get", "/healthz"), ("get", "/readyz"), ("get", "/metrics"), ("get", "/dashboard/params.json")}
 """Probes and the form's field list: load balancers and Prometheus hold no key, and none shows job data."""

@@ -15,7 +15,8 @@ import random
 import pytest
 
 from benchmarks.reliability.chaos import CHAOS_JOB, STAGES, Chaos
-from tests.conftest import fast_settings, write_cube
+from tests.support.settings import fast_settings
+from tests.support.shapes import write_cube
 
 pytestmark = pytest.mark.slow
 

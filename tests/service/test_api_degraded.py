@@ -6,8 +6,11 @@ import os
 
 import pytest
 
-from tests.conftest import TINY_JOB, fast_settings, free_port, write_cube
-from tests.service.conftest import serve_app, stop_app
+from tests.support.api import serve_app, stop_app
+from tests.support.jobs import TINY_JOB
+from tests.support.ports import free_port
+from tests.support.settings import fast_settings
+from tests.support.shapes import write_cube
 
 
 @pytest.fixture(scope="module")
@@ -56,7 +59,7 @@ def test_api_process_never_imports_torch(tmp_path):
     import subprocess
     import sys
 
-    from tests.conftest import REPO
+    from tests.support import REPO
 
     code = (
         "import sys\n"

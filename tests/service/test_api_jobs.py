@@ -9,8 +9,9 @@ import numpy as np
 import plyfile
 import pytest
 
-from tests.conftest import TINY_JOB, cube_points, write_cube
-from tests.service.conftest import wait_for_state
+from tests.support.api import wait_for_state
+from tests.support.jobs import TINY_JOB
+from tests.support.shapes import cube_points, write_cube
 
 pytestmark = pytest.mark.slow
 

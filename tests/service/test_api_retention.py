@@ -11,8 +11,10 @@ from __future__ import annotations
 import pytest
 from redis import Redis
 
-from tests.conftest import TINY_JOB, fast_settings, write_cube
-from tests.service.conftest import wait_for_state
+from tests.support.api import wait_for_state
+from tests.support.jobs import TINY_JOB
+from tests.support.settings import fast_settings
+from tests.support.shapes import write_cube
 from worker.records import JobRecords
 from worker.retention import DAY, sweep
 from worker.storage import open_storage

@@ -13,8 +13,11 @@ import re
 import pytest
 
 from service.auth import key_id
-from tests.conftest import TINY_JOB, fast_settings, wait_until, write_cube
-from tests.service.conftest import serve_app, stop_app, wait_for_state
+from tests.support.api import serve_app, stop_app, wait_for_state
+from tests.support.jobs import TINY_JOB
+from tests.support.settings import fast_settings
+from tests.support.shapes import write_cube
+from tests.support.waiting import wait_until
 
 OWNER, OTHER, ADMIN = "key-a", "key-b", "key-admin"
 LONG_JOB = {**TINY_JOB, "max_iterations": "5000", "time_budget": "300"}

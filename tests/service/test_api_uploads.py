@@ -7,7 +7,8 @@ import os
 import numpy as np
 import pytest
 
-from tests.conftest import TINY_JOB, cube_points, write_cube
+from tests.support.jobs import TINY_JOB
+from tests.support.shapes import cube_points, write_cube
 
 
 def _files(api) -> list[str]:

@@ -14,7 +14,10 @@ from starlette.requests import Request
 from starlette.responses import Response
 
 from service.client import POLL_CEILING, POLL_DEFAULT, POLL_FLOOR, ApiError, SelfsampleClient, _ProgressBar, poll_delay
-from tests.conftest import TINY_JOB, free_port, wait_until, write_cube
+from tests.support.jobs import TINY_JOB
+from tests.support.ports import free_port
+from tests.support.shapes import write_cube
+from tests.support.waiting import wait_until
 
 
 class LossyProxy:

@@ -12,7 +12,10 @@ import pytest
 import uvicorn
 
 from service.client import ChecksumMismatch, SelfsampleClient
-from tests.conftest import TINY_JOB, free_port, wait_until, write_cube
+from tests.support.jobs import TINY_JOB
+from tests.support.ports import free_port
+from tests.support.shapes import write_cube
+from tests.support.waiting import wait_until
 
 pytestmark = pytest.mark.slow
 

@@ -15,7 +15,11 @@ import numpy as np
 import plyfile
 import pytest
 
-from tests.conftest import REPO, fast_settings, free_port, subprocess_env, wait_until, write_cube
+from tests.support import REPO
+from tests.support.ports import free_port
+from tests.support.settings import fast_settings, subprocess_env
+from tests.support.shapes import write_cube
+from tests.support.waiting import wait_until
 
 pytestmark = pytest.mark.slow
 

@@ -15,8 +15,12 @@ import pytest
 from selfsample.cli import main as selfsample_main
 from selfsample.io import write_scan
 
-from tests.conftest import REPO, TINY_JOB, cube_points, fast_settings, wait_until, write_cube
-from tests.worker.webhook_receiver import Receiver
+from tests.support import REPO
+from tests.support.jobs import TINY_JOB
+from tests.support.settings import fast_settings
+from tests.support.shapes import cube_points, write_cube
+from tests.support.waiting import wait_until
+from tests.support.webhook_receiver import Receiver
 
 SECRET = "deployment-webhook-secret-1"
 

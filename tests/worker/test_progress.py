@@ -15,7 +15,7 @@ from worker.records import JobRecords, JobState
 from worker.progress import JobReporter, progress_dict
 from worker.storage import LocalStorage
 
-from tests.conftest import fast_settings
+from tests.support.settings import fast_settings
 
 
 class Clock:

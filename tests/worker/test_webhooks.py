@@ -24,8 +24,8 @@ from worker import webhooks
 from worker.records import JobRecords, JobState
 from worker.settings import Settings, get_settings
 
-from tests.conftest import wait_until
-from tests.worker.webhook_receiver import Receiver
+from tests.support.waiting import wait_until
+from tests.support.webhook_receiver import Receiver
 
 SECRET = "worker-side-test-secret"
 

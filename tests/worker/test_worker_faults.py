@@ -21,7 +21,9 @@ from worker.records import JobRecords, JobState
 from worker.storage import open_storage
 from worker.submission import create_job
 
-from tests.conftest import TINY_JOB, wait_until, write_cube
+from tests.support.jobs import TINY_JOB
+from tests.support.shapes import write_cube
+from tests.support.waiting import wait_until
 
 pytestmark = pytest.mark.slow
 
@@ -159,7 +161,8 @@ def test_worker_parent_never_loads_torch(stack, service_settings, workers, tmp_p
 
 def test_job_past_the_timeout_fails_with_a_reason(service_settings, tmp_path_factory, redis_server):
     """The settings' job_timeout applies (not RQ's 180 s), and the record says what happened."""
-    from tests.conftest import WorkerFactory, fast_settings
+    from tests.support.settings import fast_settings
+    from tests.support.workers import WorkerFactory
 
     settings = fast_settings(tmp_path_factory.mktemp("timeout"), redis_server.url,
                              job_timeout=4, queue_name="short", max_retries=0)

@@ -1,6 +1,6 @@
 """Seconds the labelling takes at 100k and 1M points: the paper's method must not be the bottleneck.
 
-Run:  python benchmarks/bench_labels.py [--sizes 100000 1000000] [--k 40]
+Run:  python -m benchmarks.speed.labels [--sizes 100000 1000000] [--k 40]
 
 The cloud is the surface of a cube (points on its faces with a little noise),
 so the sharp labels have edges to find and the density is uniform enough that
@@ -15,9 +15,6 @@ import os
 import time
 
 import numpy as np
-
-from selfsample.labels import density, estimate_normals, label_points, sharpness
-from selfsample.sampling import SubsetSampler
 
 
 def cube_surface(n: int, seed: int = 0) -> np.ndarray:
@@ -35,11 +32,15 @@ def timed(fn, *args, **kwargs) -> tuple[float, object]:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.speed.labels", description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", type=int, nargs="+", default=[100_000, 1_000_000])
     parser.add_argument("--k", type=int, default=40, help="neighbours for normals and sharpness")
     parser.add_argument("--k-density", type=int, default=10, help="neighbours for density")
     args = parser.parse_args()
+
+    from selfsample.labels import density, estimate_normals, label_points, sharpness  # after --help
+    from selfsample.sampling import SubsetSampler
+
     print(f"cores available: {len(os.sched_getaffinity(0))}")
     print(f"{'points':>9} {'normals':>9} {'sharpness':>10} {'sharp labels':>13} "
           f"{'density':>9} {'sparse labels':>14} {'sample 1 pair':>14}")

@@ -1,7 +1,7 @@
 """Training-step time under each OpenMP wait policy, side by side.
 
-    python -m benchmarks.bench_contention            # on the machine as it is
-    python -m benchmarks.bench_contention --load 4   # with 4 busy processes beside it
+    python -m benchmarks.speed.contention            # on the machine as it is
+    python -m benchmarks.speed.contention --load 4   # with 4 busy processes beside it
 
 Why: torch's OpenMP threads spin while waiting by default. On a shared CPU
 (a worker beside the API, Redis or other workers) that collapses; the
@@ -21,7 +21,7 @@ import sys
 import time
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 
 def child(iterations: int) -> dict:
@@ -52,7 +52,8 @@ def _burn(stop_at: float) -> None:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(prog="python -m benchmarks.speed.contention", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--iterations", type=int, default=5)
     ap.add_argument("--load", type=int, default=0, help="busy processes to run beside the measurement")
@@ -67,7 +68,7 @@ def main() -> None:
         print(f"subset 2048, target 8192, batch 2; {args.load} busy processes beside; load avg {os.getloadavg()[0]:.1f}")
         for policy in ("ACTIVE", "PASSIVE"):
             env = dict(os.environ, OMP_WAIT_POLICY=policy)
-            out = subprocess.run([sys.executable, "-m", "benchmarks.bench_contention", "--child",
+            out = subprocess.run([sys.executable, "-m", "benchmarks.speed.contention", "--child",
                                   "--iterations", str(args.iterations)],
                                  cwd=REPO, env=env, capture_output=True, text=True, check=True)
             r = json.loads(out.stdout.strip().splitlines()[-1])

@@ -1,9 +1,9 @@
 """Speed benchmark: training iterations per second and peak memory per subset size,
 and the wall time to stop on ../shared/data/anchor.xyz.
 
-    python -m benchmarks.bench_speed                       # CPU (and CUDA when present)
-    python -m benchmarks.bench_speed --sizes 2048,4096 --iterations 20
-    python -m benchmarks.bench_speed --anchor --budget 300  # time to stop on anchor.xyz
+    python -m benchmarks.speed.training                       # CPU (and CUDA when present)
+    python -m benchmarks.speed.training --sizes 2048,4096 --iterations 20
+    python -m benchmarks.speed.training --anchor --budget 300  # time to stop on anchor.xyz
 
 Two engines run side by side in the same invocation: ``before`` (the
 network and precision the engine had before issue 10: fp32, three MLP
@@ -26,7 +26,7 @@ import sys
 import time
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 ANCHOR = REPO.parent / "shared" / "data" / "anchor.xyz"
 
 
@@ -81,7 +81,7 @@ def measure(device: str, size: int, iterations: int, batch: int, threads: int | 
 
 
 def run_child(device: str, size: int, iterations: int, batch: int, threads: int | None, engine: str) -> dict:
-    cmd = [sys.executable, "-m", "benchmarks.bench_speed", "--child", device, str(size),
+    cmd = [sys.executable, "-m", "benchmarks.speed.training", "--child", device, str(size),
            "--iterations", str(iterations), "--batch", str(batch), "--engine", engine]
     if threads:
         cmd += ["--threads", str(threads)]
@@ -108,7 +108,8 @@ def time_to_stop(budget: float, device: str) -> None:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(prog="python -m benchmarks.speed.training", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--child", nargs=2, metavar=("DEVICE", "SIZE"), help=argparse.SUPPRESS)
     ap.add_argument("--sizes", default="2048,4096,8192,16384")
     ap.add_argument("--iterations", type=int, default=10)

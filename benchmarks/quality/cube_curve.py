@@ -1,7 +1,7 @@
 """Learning curve on a noisy cube: distance of synthesised points to the true surface.
 
-    python -m benchmarks.cube_curve denoise --iterations 400
-    python -m benchmarks.cube_curve sharp --points 4000 --subset 2000 --target 2000
+    python -m benchmarks.quality.cube_curve denoise --iterations 400
+    python -m benchmarks.quality.cube_curve sharp --points 4000 --subset 2000 --target 2000
 
 The cube [-1, 1]^3 has an exact surface, so every 100 iterations this
 prints the mean and 95th percentile distance of a synthesised cloud (the
@@ -9,6 +9,10 @@ input's size) to that surface, and the share of points within 0.1 of an
 edge, next to the same figures for the noisy input. This is the instrument
 behind the engine's design notes in the README (source-distributed
 synthesis, full-resolution first level, larger targets).
+
+The two measures are the engine tests' own (``tests/support/shapes.py``,
+a plain package the benchmarks may import), so a test's threshold and a
+figure here mean the same thing.
 """
 
 from __future__ import annotations
@@ -17,14 +21,8 @@ import argparse
 import time
 
 import numpy as np
-import torch
 
-from selfsample.frame import fit_frame
-from selfsample.labels import label_points
-from selfsample.params import MODE_DEFAULTS, Mode
-from selfsample.sampling import SubsetSampler
-from selfsample.synthesis import synthesise
-from selfsample.train import TrainConfig, Trainer
+from tests.support.shapes import cube_distance, near_edge_share
 
 
 def noisy_cube(n: int, noise: float, seed: int = 0) -> np.ndarray:
@@ -34,23 +32,14 @@ def noisy_cube(n: int, noise: float, seed: int = 0) -> np.ndarray:
     return pts + rng.normal(0.0, noise, pts.shape)
 
 
-def cube_distance(p: np.ndarray) -> np.ndarray:
-    a = np.abs(p)
-    inside = (a <= 1.0).all(axis=1)
-    return np.where(inside, 1.0 - a.max(axis=1), np.linalg.norm(np.maximum(a - 1.0, 0.0), axis=1))
-
-
-def edge_share(p: np.ndarray, tol: float = 0.1) -> float:
-    return float(((np.abs(np.abs(p) - 1.0) < tol).sum(axis=1) >= 2).mean())
-
-
 def describe(p: np.ndarray) -> str:
     d = cube_distance(p)
-    return f"mean {d.mean():.4f} p95 {np.percentile(d, 95):.4f} edge share {edge_share(p):.3f}"
+    return f"mean {d.mean():.4f} p95 {np.percentile(d, 95):.4f} edge share {near_edge_share(p):.3f}"
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(prog="python -m benchmarks.quality.cube_curve", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("mode", choices=["sharp", "denoise"])
     ap.add_argument("--iterations", type=int, default=400)
     ap.add_argument("--points", type=int, default=20000)
@@ -58,6 +47,15 @@ def main() -> None:
     ap.add_argument("--subset", type=int, default=2048)
     ap.add_argument("--target", type=int, default=None, help="target size (default: 4x subset, within the input)")
     args = ap.parse_args()
+
+    import torch  # the engine loads only once the arguments are good (--help answers at once)
+
+    from selfsample.frame import fit_frame
+    from selfsample.labels import label_points
+    from selfsample.params import MODE_DEFAULTS, Mode
+    from selfsample.sampling import SubsetSampler
+    from selfsample.synthesis import synthesise
+    from selfsample.train import TrainConfig, Trainer
 
     raw = noisy_cube(args.points, args.noise)
     frame = fit_frame(raw)

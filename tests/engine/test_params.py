@@ -1,4 +1,6 @@
-"""``callback_url`` in JobParams: its shape is checked here; which hosts may be called is not
+"""JobParams (selfsample/params.py), the one model of job options: what it accepts and what it refuses.
+
+``callback_url``: its shape is checked here; which hosts may be called is not
 (the deployment's allow-list, checked by the service)."""
 
 from __future__ import annotations
@@ -8,6 +10,13 @@ from pydantic import ValidationError
 
 from selfsample.cli import build_parser
 from selfsample.params import JobParams
+
+
+def test_unknown_post_filter_is_a_validation_error():
+    with pytest.raises(ValidationError, match="post_filter"):
+        JobParams(post_filter="median")
+    with pytest.raises(ValidationError, match="post_filter_passes"):
+        JobParams(post_filter_passes=0)
 
 
 @pytest.mark.parametrize("url", ["http://127.0.0.1:8080/hook", "https://station-7.lab/jobs/done?site=3",
