@@ -48,7 +48,7 @@ def test_an_engine_module_importing_the_service_breaks_the_layers_contract(tmp_p
 def test_a_shipped_package_importing_the_benchmarks_breaks_its_contract(tmp_path):
     root = _copy_of_the_repo(tmp_path)
     with open(root / "worker" / "keys.py", "a") as f:
-        f.write("\n\nimport benchmarks.bench_speed\n")
+        f.write("\n\nimport benchmarks.speed.training\n")
     r = lint_imports(root)
     assert r.returncode == 1, r.stdout + r.stderr
-    assert "worker.keys -> benchmarks.bench_speed" in r.stdout
+    assert "worker.keys -> benchmarks.speed.training" in r.stdout

@@ -8,7 +8,7 @@ import pytest
 from playwright.sync_api import expect
 
 from tests.browser.conftest import watch_csp
-from tests.service.conftest import serve_app, stop_app
+from tests.support.api import serve_app, stop_app
 
 pytestmark = pytest.mark.slow
 

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import pytest
 
-from tests.conftest import TINY_JOB, write_cube
-from tests.service.conftest import serve_app, stop_app
+from tests.support.jobs import TINY_JOB
+from tests.support.shapes import write_cube
+from tests.support.api import serve_app, stop_app
 
 PROBLEM = "application/problem+json"
 
