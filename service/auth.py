@@ -20,6 +20,7 @@ from __future__ import annotations
 import hashlib
 import hmac
 from dataclasses import dataclass
+from typing import Annotated
 
 from fastapi import Depends, HTTPException, Request, Security
 from fastapi.security import APIKeyHeader
@@ -77,3 +78,7 @@ def require_caller(request: Request, key: str | None = Security(_scheme)) -> Cal
 def require_api_key(caller: Caller = Depends(require_caller)) -> str:
     """The caller's identity alone (idempotency namespaces, per-key limits, job owners)."""
     return caller.id
+
+
+CallerDep = Annotated[Caller, Depends(require_caller)]
+"""A route parameter that receives the :class:`Caller` (401 before the route runs without a valid key)."""

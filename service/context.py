@@ -1,11 +1,16 @@
-"""What every request handler needs, built once per app in its lifespan."""
+"""What every request handler needs, built once per app in its lifespan.
+
+A route takes it as a parameter, ``svc: ServicesDep``: FastAPI resolves the
+dependency (once per request, shared with other dependencies that ask).
+"""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Annotated
 
-from fastapi import Request
+from fastapi import Depends, Request
 from redis import Redis
 from redis.asyncio import Redis as AsyncRedis
 
@@ -32,4 +37,9 @@ class Services:
 
 
 def services(request: Request) -> Services:
+    """The app's services (``app.state.services``, set by :func:`service.app.create_app`)."""
     return request.app.state.services
+
+
+ServicesDep = Annotated[Services, Depends(services)]
+"""A route parameter that receives the app's :class:`Services`."""

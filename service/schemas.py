@@ -1,17 +1,24 @@
 """The API's resources as pydantic models: what clients get, and what OpenAPI documents.
 
 A job resource is derived from the worker's :class:`~worker.records.JobRecord`
-by :func:`job_view`; storage keys and other internals stay out of it.
+by :func:`job_view`; storage keys and other internals stay out of it. The
+routes' OpenAPI declarations (their error responses, headers and the upload's
+multipart body) are at the end, so the route modules hold only routing.
 """
 
 from __future__ import annotations
 
+import copy
 from datetime import datetime, timezone
 from typing import Any, Literal
 
 from pydantic import BaseModel, Field
 
+from selfsample.params import JobParams
+
 from worker.records import JobRecord, JobState
+
+from service.uploads import FILE_FIELD, FORMAT_FIELD
 
 
 class Progress(BaseModel):
@@ -201,3 +208,84 @@ def _webhook(raw: dict[str, Any] | None) -> WebhookStatus | None:
         return None
     attempts = [WebhookAttempt(**{**a, "at": _time(a["at"])}) for a in raw.get("attempts", [])]
     return WebhookStatus(**{**raw, "attempts": attempts})
+
+
+# -- OpenAPI declarations -------------------------------------------------------
+# Each route documents the errors it can answer (all of them problems, service/problems.py).
+
+AUTH = {401: {"description": "missing or invalid API key"}}
+FOUND = {
+    404: {"description": "no such job (or another key's)"},
+    410: {"description": "the job expired: retention removed it (the reason is in detail)"},
+}
+ERRORS = {**AUTH, **FOUND, 409: {"description": "the job is not in a state that allows this"}}
+RETRY_AFTER = {
+    "description": "seconds until polling the job is worth it; only while it is queued or running",
+    "schema": {"type": "integer"},
+}
+
+CREATE_RESPONSES: dict[int | str, dict[str, Any]] = {
+    202: {
+        "description": "the job, queued (or, for a retried Idempotency-Key, the job it made)",
+        "headers": {
+            "Location": {"description": "the job's URL", "required": True, "schema": {"type": "string"}},
+            "Retry-After": RETRY_AFTER,
+            "Idempotent-Replayed": {
+                "description": "`true` when this answers an earlier POST with the same Idempotency-Key",
+                "schema": {"type": "string", "enum": ["true"]},
+            },
+        },
+    },
+    **AUTH,
+    400: {"description": "malformed multipart body"},
+    409: {"description": "a request with this Idempotency-Key is still being processed"},
+    413: {"description": "upload larger than the server's limit"},
+    415: {"description": "not a multipart/form-data request"},
+    422: {"description": "invalid parameters or unusable scan (the reason is in detail)"},
+    429: {
+        "description": "this API key already has the most active jobs the server allows",
+        "headers": {"Retry-After": {"description": "seconds to wait", "schema": {"type": "integer"}}},
+    },
+    507: {"description": "the server's disk is full; nothing was queued"},
+}
+"""``POST /v1/jobs``: the job, and every way an upload can be refused."""
+
+
+def inline_refs(schema: dict[str, Any]) -> dict[str, Any]:
+    """A JSON schema with its ``$defs`` references resolved in place (for OpenAPI);
+    a reference's siblings (``mode``'s default and description) are kept."""
+    defs = schema.pop("$defs", {})
+
+    def walk(node: Any) -> Any:
+        if isinstance(node, dict):
+            if "$ref" in node:
+                target = walk(copy.deepcopy(defs[node["$ref"].rsplit("/", 1)[-1]]))
+                return {**target, **{k: walk(v) for k, v in node.items() if k != "$ref"}}
+            return {k: walk(v) for k, v in node.items()}
+        if isinstance(node, list):
+            return [walk(v) for v in node]
+        return node
+
+    return walk(schema)
+
+
+def upload_body() -> dict[str, Any]:
+    """``POST /v1/jobs``'s multipart body (the route streams it itself, so FastAPI cannot
+    derive it): the scan in ``file``, an optional ``format``, and every job parameter."""
+    params = inline_refs(JobParams.model_json_schema())
+    properties = {
+        FILE_FIELD: {"type": "string", "format": "binary", "description": "the scan: .ply, or .xyz/.txt/.pts/.csv text"},
+        FORMAT_FIELD: {"type": "string", "enum": ["ply", "xyz"], "description": "overrides the format the file name implies"},
+        **params["properties"],
+    }
+    return {
+        "requestBody": {
+            "required": True,
+            "content": {
+                "multipart/form-data": {
+                    "schema": {"type": "object", "required": [FILE_FIELD], "properties": properties},
+                    "encoding": {FILE_FIELD: {"contentType": "application/octet-stream"}},
+                }
+            },
+        }
+    }

@@ -18,12 +18,12 @@ from __future__ import annotations
 
 from datetime import datetime, timezone
 
-from fastapi import Depends, HTTPException, Request
+from fastapi import HTTPException, Request
 
 from worker.retention import Tombstone, read_tombstone
 
-from service.auth import Caller, require_caller
-from service.context import services
+from service.auth import Caller, CallerDep
+from service.context import ServicesDep
 
 
 def no_such_job(job_id: str) -> HTTPException:
@@ -40,12 +40,12 @@ def list_owner(caller: Caller) -> str | None:
     return None if caller.sees_all else caller.id
 
 
-def job_access(request: Request, caller: Caller = Depends(require_caller)) -> None:
+def job_access(request: Request, caller: CallerDep, svc: ServicesDep) -> None:
     """404 unless the job in the path is the caller's (or the caller sees all); 410 once expired."""
     job_id = request.path_params.get("job_id")
     if job_id is None:
         return
-    records = services(request).records
+    records = svc.records
     exists, owner = records.owner_of(job_id)
     if exists:
         if not may_see(caller, owner):

@@ -33,7 +33,17 @@ from selfsample.events import JobCanceled
 from selfsample.io import PointCloud, ScanError, read_scan, write_scan
 from selfsample.params import JobParams
 
-from worker.keys import CHECKPOINT, PREVIEW_POINTS, job_key
+from worker.keys import (
+    CHECKPOINT,
+    CURVE,
+    LABELS,
+    PREVIEW_INPUT,
+    PREVIEW_POINTS,
+    PREVIEW_RESULT,
+    RESULT_PLY,
+    RESULT_XYZ,
+    job_key,
+)
 from worker.progress import JobReporter, progress_dict
 from worker.records import ACTIVE_STATES, JobRecord, JobRecords, JobState
 from worker.settings import Settings, get_settings
@@ -175,17 +185,15 @@ class JobRun:
         out = self.work_dir / "out"
         out.mkdir(parents=True, exist_ok=True)
         files = {
-            "result.ply": write_scan(out / "result.ply", result.points, result.normals),
-            "result.xyz": write_scan(out / "result.xyz", result.points, result.normals),
-            "labels.ply": write_scan(
-                out / "labels.ply", cloud.points, extra={"label": np.asarray(result.labels, bool)}
-            ),
-            "preview_input.ply": _preview(out / "preview_input.ply", cloud.points, result.labels),
-            "preview_result.ply": _preview(out / "preview_result.ply", result.points, None),
+            RESULT_PLY: write_scan(out / RESULT_PLY, result.points, result.normals),
+            RESULT_XYZ: write_scan(out / RESULT_XYZ, result.points, result.normals),
+            LABELS: write_scan(out / LABELS, cloud.points, extra={"label": np.asarray(result.labels, bool)}),
+            PREVIEW_INPUT: _preview(out / PREVIEW_INPUT, cloud.points, result.labels),
+            PREVIEW_RESULT: _preview(out / PREVIEW_RESULT, result.points, None),
         }
-        curve = out / "curve.json"
+        curve = out / CURVE
         curve.write_text(json.dumps(_jsonable(_curve(result))))
-        files["curve.json"] = curve
+        files[CURVE] = curve
         stored = {}
         for name, path in files.items():
             self.storage.put_file(job_key(self.job_id, name), path)

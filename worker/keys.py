@@ -1,8 +1,10 @@
-"""Where a job's files live in the storage, in one place for the API and the workers.
+"""Where a job's files live in the storage, and their names, in one place for the API and the workers.
 
 ``jobs/<id>/`` holds ``input.ply|xyz`` (the upload), ``checkpoint.pt`` (while
 training), and at the end ``result.ply``, ``result.xyz``, ``labels.ply``,
 ``curve.json`` and the bounded ``preview_input.ply`` / ``preview_result.ply``.
+The names are also the keys of a job's ``result.files`` (and of the API's
+``sha256`` map), so they are part of the wire format: change them here only.
 """
 
 from __future__ import annotations
@@ -11,6 +13,36 @@ PREVIEW_POINTS = 200_000
 """Most points in the previews the dashboard's 3D view loads."""
 
 CHECKPOINT = "checkpoint.pt"
+"""The training checkpoint, while a job runs (a restarted worker resumes from it)."""
+
+LABELS = "labels.ply"
+"""Every input point with its ``label`` vertex property."""
+
+CURVE = "curve.json"
+"""Loss and novelty per evaluation."""
+
+PREVIEW_INPUT = "preview_input.ply"
+PREVIEW_RESULT = "preview_result.ply"
+"""The bounded previews of input (labelled) and result, for a 3D view."""
+
+
+def scan_ext(fmt: str) -> str:
+    """The file extension of a scan format: ``ply``, else the text format's ``xyz``."""
+    return "ply" if fmt == "ply" else "xyz"
+
+
+def input_name(fmt: str) -> str:
+    """The uploaded scan, as stored: ``input.ply`` or ``input.xyz``."""
+    return f"input.{scan_ext(fmt)}"
+
+
+def result_name(fmt: str) -> str:
+    """The consolidated cloud in one format: ``result.ply`` or ``result.xyz``."""
+    return f"result.{scan_ext(fmt)}"
+
+
+RESULT_PLY = result_name("ply")
+RESULT_XYZ = result_name("xyz")
 
 
 def job_prefix(job_id: str) -> str:

@@ -12,11 +12,13 @@ Every hash field holds JSON. State changes go through :meth:`JobRecords.transiti
 a WATCH/MULTI transaction that only moves a job along allowed edges, so a
 late progress write from a worker can never revive a canceled job, and no
 write ever recreates a deleted one (``seq`` counts writes, for SSE).
+
+Beside the records, under the same prefix, live the per-owner active-job
+slots (:mod:`worker.slots`) and the idempotency keys (:mod:`worker.idempotency`).
 """
 
 from __future__ import annotations
 
-import hashlib
 import json
 import time
 from enum import Enum
@@ -25,6 +27,8 @@ from typing import Any, Iterable
 from pydantic import BaseModel, Field
 from redis import Redis
 from redis.exceptions import WatchError
+
+from worker.slots import slots_key
 
 
 class JobState(str, Enum):
@@ -86,7 +90,15 @@ FINISHED_EVENTS_TTL = 24 * 3600
 
 # HSET only while the hash exists, count the write, and append it to the job's
 # event stream with the state it happened in: a worker's progress write after
-# DELETE must not leave a half record behind. ARGV: maxlen, fields JSON, k, v...
+# DELETE must not leave a half record behind.
+#
+# KEYS[1]  the job's hash (JobRecords.key)
+# KEYS[2]  the job's event stream (JobRecords.events_key)
+# ARGV[1]  the stream's approximate MAXLEN (EVENTS_MAXLEN)
+# ARGV[2]  the changed fields as one JSON object: the ``update`` event's payload
+# ARGV[3..] field, JSON value, field, JSON value, ...: what HSET writes
+#
+# Returns the record's new ``seq``, or 0 when the job is gone (nothing written).
 _UPDATE_EXISTING = """
 if redis.call('EXISTS', KEYS[1]) == 0 then return 0 end
 redis.call('HSET', KEYS[1], unpack(ARGV, 3))
@@ -96,35 +108,6 @@ redis.call('XADD', KEYS[2], 'MAXLEN', '~', ARGV[1], '*', 'kind', 'update',
            'data', '{"state":' .. state .. ',"update":' .. ARGV[2] .. '}')
 return seq
 """
-
-
-# Admit one more active job for an owner if it has fewer than ARGV[1]. The set's
-# members are its job ids scored by admission time; finished or deleted jobs
-# are dropped as they are met (nothing else has to keep the set in step), and
-# a member without a record yet is a submission still being created, counted
-# for ARGV[4] seconds. KEYS: the owner's set. ARGV: limit, job id, record key
-# prefix, creation grace.
-_RESERVE_SLOT = """
-local now = tonumber(redis.call('TIME')[1])
-local active = 0
-local members = redis.call('ZRANGE', KEYS[1], 0, -1, 'WITHSCORES')
-for i = 1, #members, 2 do
-  local id, since = members[i], tonumber(members[i + 1])
-  local state = redis.call('HGET', ARGV[3] .. id, 'state')
-  local finished = state == '"succeeded"' or state == '"failed"' or state == '"canceled"'
-  if finished or (not state and now - since > tonumber(ARGV[4])) then
-    redis.call('ZREM', KEYS[1], id)
-  else
-    active = active + 1
-  end
-end
-if active >= tonumber(ARGV[1]) then return 0 end
-redis.call('ZADD', KEYS[1], now, ARGV[2])
-return 1
-"""
-
-SLOT_CREATION_GRACE = 300
-"""Seconds an admitted job may take to get its record before its slot is given back."""
 
 
 def _encode(fields: dict[str, Any]) -> dict[str, str]:
@@ -138,7 +121,6 @@ class JobRecords:
         self.conn = conn
         self.prefix = prefix
         self._update_existing = conn.register_script(_UPDATE_EXISTING)
-        self._reserve_slot = conn.register_script(_RESERVE_SLOT)
 
     # -- keys ---------------------------------------------------------------
 
@@ -369,47 +351,13 @@ class JobRecords:
         owner = self.conn.hget(self.key(job_id), "owner")
         with self.conn.pipeline() as pipe:
             if owner is not None and json.loads(owner) is not None:
-                pipe.zrem(self._slots_key(json.loads(owner)), job_id)
+                pipe.zrem(slots_key(self.prefix, json.loads(owner)), job_id)  # worker.slots
                 pipe.zrem(self.owner_key(json.loads(owner)), job_id)
             pipe.delete(self.key(job_id), self.events_key(job_id))
             pipe.zrem(self.index_key, job_id)
             for state in JobState:
                 pipe.zrem(self.state_key(state), job_id)
             pipe.execute()
-
-    # -- per-owner limits ---------------------------------------------------
-
-    def _slots_key(self, owner: str) -> str:
-        return f"{self.prefix}:active:{owner}"
-
-    def reserve_slot(self, owner: str, job_id: str, limit: int) -> bool:
-        """Count ``job_id`` against ``owner``'s active jobs if fewer than ``limit`` are
-        queued or running (atomic, so concurrent uploads cannot overshoot)."""
-        args = [limit, job_id, f"{self.prefix}:job:", SLOT_CREATION_GRACE]
-        return bool(self._reserve_slot(keys=[self._slots_key(owner)], args=args))
-
-    def release_slot(self, owner: str, job_id: str) -> None:
-        """Give back a slot whose job was never created."""
-        self.conn.zrem(self._slots_key(owner), job_id)
-
-    # -- idempotency --------------------------------------------------------
-
-    def _idem_key(self, owner: str, key: str) -> str:
-        digest = hashlib.sha256(f"{owner}\0{key}".encode()).hexdigest()
-        return f"{self.prefix}:idem:{digest}"
-
-    def claim_idempotency_key(self, owner: str, key: str, job_id: str, ttl: int) -> str | None:
-        """Bind ``key`` to ``job_id``; returns the job already bound to it, if any."""
-        name = self._idem_key(owner, key)
-        if self.conn.set(name, job_id, nx=True, ex=ttl):
-            return None
-        existing = self.conn.get(name)
-        return _text(existing) if existing is not None else None
-
-    def release_idempotency_key(self, owner: str, key: str, job_id: str) -> None:
-        name = self._idem_key(owner, key)
-        if _text(self.conn.get(name) or b"") == job_id:
-            self.conn.delete(name)
 
 
 def _text(value: bytes | str) -> str:

@@ -10,7 +10,7 @@ failure: jobs queue up and run once a worker starts.
 
 from __future__ import annotations
 
-from fastapi import APIRouter, Depends, Request, Response
+from fastapi import APIRouter, Depends, Response
 from fastapi.responses import JSONResponse, PlainTextResponse
 from prometheus_client import CONTENT_TYPE_LATEST
 
@@ -20,8 +20,8 @@ from worker import queue as jobqueue
 from worker.storage import probe_writable
 
 from service.auth import require_api_key
-from service.context import services
-from service.schemas import Info, Ready
+from service.context import ServicesDep
+from service.schemas import AUTH, Info, Ready
 
 router = APIRouter(tags=["health"])
 
@@ -33,9 +33,8 @@ def healthz() -> dict[str, str]:
 
 
 @router.get("/readyz", response_model=Ready, responses={503: {"model": Ready}})
-def readyz(request: Request) -> JSONResponse:
+def readyz(svc: ServicesDep) -> JSONResponse:
     """Redis reachable, storage writable, live workers counted."""
-    svc = services(request)
     problems: list[str] = []
     redis_ok = storage_ok = False
     workers = 0
@@ -60,9 +59,9 @@ def readyz(request: Request) -> JSONResponse:
 
 
 @router.get("/metrics", response_class=PlainTextResponse)
-def metrics(request: Request) -> Response:
+def metrics(svc: ServicesDep) -> Response:
     """Prometheus exposition format."""
-    return Response(services(request).metrics.render(), media_type=CONTENT_TYPE_LATEST)
+    return Response(svc.metrics.render(), media_type=CONTENT_TYPE_LATEST)
 
 
 @router.get(
@@ -70,11 +69,11 @@ def metrics(request: Request) -> Response:
     response_model=Info,
     dependencies=[Depends(require_api_key)],
     tags=["jobs"],
-    responses={401: {"description": "missing or invalid API key"}},
+    responses=AUTH,
 )
-def info(request: Request) -> Info:
+def info(svc: ServicesDep) -> Info:
     """This server's limits, so a client can check an upload before sending it."""
-    s = services(request).settings
+    s = svc.settings
     return Info(
         version=selfsample.__version__,
         auth=s.auth_enabled,

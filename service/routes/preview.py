@@ -37,12 +37,13 @@ from scipy.spatial import cKDTree
 
 from selfsample.io import ScanError, read_scan
 
-from worker.keys import PREVIEW_POINTS, job_key
+from worker.keys import LABELS, PREVIEW_INPUT, PREVIEW_POINTS, PREVIEW_RESULT, job_key
 from worker.records import JobRecord, JobState
 from worker.storage import Storage
 
 from service.auth import require_api_key
-from service.context import Services, services
+from service.context import ServicesDep
+from service.schemas import AUTH
 from service.tenancy import job_access, no_such_job
 
 MAX_PREVIEW_POINTS = PREVIEW_POINTS
@@ -55,7 +56,7 @@ router = APIRouter(
     prefix="/v1",
     tags=["jobs"],
     dependencies=[Depends(require_api_key), Depends(job_access)],  # another key's job: 404
-    responses={401: {"description": "missing or invalid API key"}},
+    responses=AUTH,
 )
 
 
@@ -105,8 +106,8 @@ def _origin(record: JobRecord, fallback: np.ndarray) -> np.ndarray:
 def input_preview(storage: Storage, record: JobRecord, limit: int, tmp: Path) -> Preview:
     files = (record.result or {}).get("files", {})
     total = int(record.input.get("points") or 0)
-    if "preview_input.ply" in files:
-        points, labels = _read_labelled_ply(_fetch(storage, files["preview_input.ply"]["key"], tmp))
+    if PREVIEW_INPUT in files:
+        points, labels = _read_labelled_ply(_fetch(storage, files[PREVIEW_INPUT]["key"], tmp))
     else:
         local = _fetch(storage, record.input["key"], tmp)
         points = read_scan(local, fmt=record.input.get("format"), min_points=1).points
@@ -117,14 +118,14 @@ def input_preview(storage: Storage, record: JobRecord, limit: int, tmp: Path) ->
 
 def result_preview(storage: Storage, record: JobRecord, limit: int, tmp: Path) -> Preview:
     files = (record.result or {}).get("files", {})
-    if record.state != JobState.succeeded or "preview_result.ply" not in files:
+    if record.state != JobState.succeeded or PREVIEW_RESULT not in files:
         raise HTTPException(409, f"the job has no result to show: it is {record.state.value}")
-    points, _ = _read_labelled_ply(_fetch(storage, files["preview_result.ply"]["key"], tmp))
+    points, _ = _read_labelled_ply(_fetch(storage, files[PREVIEW_RESULT]["key"], tmp))
     points = points[subsample(points.shape[0], limit)]
     labels = displacement = None
-    if "labels.ply" in files:
+    if LABELS in files:
         # every input point, labelled: exact displacement and label transfer
-        ref, ref_labels = _read_labelled_ply(_fetch(storage, files["labels.ply"]["key"], tmp))
+        ref, ref_labels = _read_labelled_ply(_fetch(storage, files[LABELS]["key"], tmp))
         dist, idx = cKDTree(ref).query(points, k=1, workers=1)
         displacement = dist
         labels = ref_labels[idx] if ref_labels is not None else None
@@ -194,11 +195,11 @@ def build_preview(storage: Storage, record: JobRecord, which: str, limit: int) -
 )
 def job_preview(
     job_id: str,
+    svc: ServicesDep,
     which: Literal["input", "result"] = Query("input", description="the uploaded scan or the consolidated cloud"),
     max_points: int = Query(
         MAX_PREVIEW_POINTS, ge=1, description=f"most points wanted; the server caps it at {MAX_PREVIEW_POINTS}"
     ),
-    svc: Services = Depends(services),
 ) -> Response:
     record = svc.records.get(job_id)
     if record is None:

@@ -7,7 +7,9 @@ import uuid
 
 import pytest
 
+from worker.idempotency import IdempotencyKeys
 from worker.records import ACTIVE_STATES, JobRecords, JobState
+from worker.slots import Slots
 
 
 @pytest.fixture
@@ -76,11 +78,25 @@ def test_list_is_newest_first_filtered_by_state_and_paged(records):
 
 
 def test_idempotency_key_binds_once_per_caller(records):
-    assert records.claim_idempotency_key("key-a", "k1", "job1", ttl=60) is None
-    assert records.claim_idempotency_key("key-a", "k1", "job2", ttl=60) == "job1"
-    assert records.claim_idempotency_key("key-b", "k1", "job3", ttl=60) is None  # another station
-    records.release_idempotency_key("key-a", "k1", "job1")
-    assert records.claim_idempotency_key("key-a", "k1", "job4", ttl=60) is None
+    keys = IdempotencyKeys(records)
+    assert keys.claim("key-a", "k1", "job1", ttl=60) is None
+    assert keys.claim("key-a", "k1", "job2", ttl=60) == "job1"
+    assert keys.claim("key-b", "k1", "job3", ttl=60) is None  # another station
+    keys.release("key-a", "k1", "job1")
+    assert keys.claim("key-a", "k1", "job4", ttl=60) is None
+
+
+def test_slots_admit_up_to_the_limit_and_free_when_a_job_finishes_or_is_deleted(records):
+    slots = Slots(records)
+    done, deleted = _new(records, owner="key-a"), _new(records, owner="key-a")
+    assert slots.reserve("key-a", done, 2) and slots.reserve("key-a", deleted, 2)
+    assert not slots.reserve("key-a", "job3", 2)
+    assert slots.reserve("key-b", "job3", 2)  # another station's slots are its own
+    records.transition(done, JobState.succeeded, allowed_from=ACTIVE_STATES)
+    assert slots.reserve("key-a", "job4", 2)
+    assert not slots.reserve("key-a", "job5", 2)
+    records.delete(deleted)
+    assert slots.reserve("key-a", "job5", 2)
 
 
 def test_records_have_no_ttl(records):
