@@ -3,7 +3,7 @@
 Public surface, read top-down:
 
 * :mod:`selfsample.params`    JobParams, the one model of job options
-* :mod:`selfsample.io`        read_scan / write_scan, ScanError
+* :mod:`selfsample.io`        read_scan / write_scan, ScanError (a package: one module per format)
 * :mod:`selfsample.pipeline`  consolidate(): labels -> train -> synthesise
 * :mod:`selfsample.events`    ProgressEvent, StopReason, JobCanceled
 * :mod:`selfsample.cli`       the engine's own commands (consolidate, labels)

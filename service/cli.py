@@ -4,7 +4,7 @@ It sits above all three layers, so it is the one place that wires them
 together: the engine's ``consolidate`` and ``labels``
 (:mod:`selfsample.cli`), the worker's retention sweep ``gc``
 (:mod:`worker.gc_command`) and the service's ``serve`` (:mod:`service.serve`)
-and ``submit`` (:mod:`service.client`). The layers below never import it
+and ``submit`` (:mod:`service.submit`). The layers below never import it
 (the import-linter contracts in pyproject.toml check that).
 """
 
@@ -15,7 +15,7 @@ import sys
 from typing import Sequence
 
 from selfsample.cli import add_engine_commands, root_parser, run_command
-from service.client import add_submit_parser
+from service.submit import add_submit_parser
 from service.serve import add_serve_parser
 from worker.gc_command import add_gc_parser
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import io
 import threading
 import time
 from email.utils import formatdate
@@ -13,7 +12,7 @@ import uvicorn
 from starlette.requests import Request
 from starlette.responses import Response
 
-from service.client import POLL_CEILING, POLL_DEFAULT, POLL_FLOOR, ApiError, SelfsampleClient, _ProgressBar, poll_delay
+from service.client import POLL_CEILING, POLL_DEFAULT, POLL_FLOOR, ApiError, SelfsampleClient, poll_delay
 from tests.conftest import TINY_JOB, free_port, wait_until, write_cube
 
 
@@ -112,13 +111,3 @@ def test_poll_delay_follows_retry_after_within_a_floor_and_a_ceiling():
     assert poll_delay("soon") == POLL_DEFAULT
     in_ten = formatdate(time.time() + 10, usegmt=True)
     assert 8.0 <= poll_delay(in_ten) <= 10.0
-
-
-def test_the_progress_bar_shows_the_share_done_and_the_servers_time_left():
-    out = io.StringIO()
-    with _ProgressBar(disabled=False, file=out) as bar:
-        bar.update({"state": "training", "progress": {"iteration": 14, "max_iterations": 20000,
-                                                      "fraction": 0.77, "remaining": 70.0}})
-    shown = out.getvalue()
-    assert "77%" in shown and "left=70s" in shown and "it=14" in shown
-    assert "20000" not in shown

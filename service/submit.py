@@ -1,0 +1,155 @@
+"""``selfsample submit``: send a scan from a scanning station, follow the job, fetch the result.
+
+The command is a thin shell over :class:`service.client.SelfsampleClient`,
+which does the retrying, polling and checked downloads; this module owns
+what a station's script sees: the flags, a progress bar on stderr, one line
+per outcome and an exit status it can branch on.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+from service.client import ApiError, ChecksumMismatch, JobFailed, SelfsampleClient, Unreachable
+
+# The exit statuses a station's script can branch on.
+EXIT_OK = 0
+EXIT_JOB_FAILED = 1
+EXIT_REJECTED = 2
+EXIT_UNREACHABLE = 3
+EXIT_CORRUPT = 4
+
+
+def add_submit_parser(subparsers: Any) -> None:
+    """``selfsample submit SCAN --server URL ...`` (:mod:`service.cli` wires it in)."""
+    p = subparsers.add_parser(
+        "submit",
+        help="send a scan to a selfsample server (and wait for the result)",
+        description="Upload a scan as a consolidation job; with --wait or -o, follow it and download the result.",
+    )
+    p.add_argument("scan", type=Path, help="the scan: .ply, or .xyz/.txt/.pts/.csv text")
+    p.add_argument("--server", default=os.environ.get("SELFSAMPLE_SERVER"),
+                   help="base URL of the server (env SELFSAMPLE_SERVER)")
+    p.add_argument("--api-key", default=os.environ.get("SELFSAMPLE_API_KEY"),
+                   help="API key (env SELFSAMPLE_API_KEY)")
+    p.add_argument("--wait", action="store_true", help="wait until the job has finished")
+    p.add_argument("-o", "--output", type=Path, help="write the result here (implies --wait)")
+    p.add_argument("--format", choices=["ply", "xyz"], help="result format (default: from -o's extension)")
+    p.add_argument("--scan-format", choices=["ply", "xyz"], help="format of SCAN when its name does not say")
+    p.add_argument("--idempotency-key", help="reuse a key to make a resubmission return the same job")
+    p.add_argument("--timeout", type=float, default=None, help="give up waiting after this many seconds")
+    p.add_argument("--retries", type=int, default=6, help="retries on connection errors and 5xx (default 6)")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    from selfsample.options import add_job_options
+
+    names = add_job_options(p)
+    p.set_defaults(func=run_submit, _job_fields=names)
+
+
+def run_submit(args: argparse.Namespace) -> int:
+    if not args.server:
+        print("selfsample submit: --server URL is required (or set SELFSAMPLE_SERVER)", file=sys.stderr)
+        return EXIT_REJECTED
+    params = {name: getattr(args, name) for name in args._job_fields if getattr(args, name) is not None}
+    from selfsample.options import CliError, check_writable
+
+    try:
+        if args.output:
+            check_writable(args.output)   # before the upload: the result must have somewhere to go
+        with SelfsampleClient(args.server, args.api_key, retries=args.retries) as client:
+            job = client.submit(args.scan, params, idempotency_key=args.idempotency_key,
+                                scan_format=args.scan_format)
+            print(job["id"])
+            if not (args.wait or args.output):
+                return EXIT_OK
+            with _ProgressBar(disabled=args.quiet) as bar:
+                job = client.wait(job["id"], timeout=args.timeout, on_update=bar.update)
+            _summary(job)
+            if args.output:
+                checksums = (job.get("result") or {}).get("sha256") or {}
+                fmt = args.format or ("xyz" if args.output.suffix.lower() in (".xyz", ".txt", ".pts") else "ply")
+                out = client.download(job["id"], args.output, fmt, sha256=checksums.get(f"result.{fmt}"))
+                print(f"wrote {out}", file=sys.stderr)
+            return EXIT_OK
+    except CliError as exc:
+        print(f"selfsample submit: {exc}", file=sys.stderr)
+        return EXIT_REJECTED
+    except ChecksumMismatch as exc:
+        print(f"selfsample submit: {exc}", file=sys.stderr)
+        return EXIT_CORRUPT
+    except FileNotFoundError as exc:
+        print(f"selfsample submit: {exc}", file=sys.stderr)
+        return EXIT_REJECTED
+    except ApiError as exc:
+        print(f"selfsample submit: the server refused (HTTP {exc.status}): {exc.reason}", file=sys.stderr)
+        return EXIT_REJECTED
+    except JobFailed as exc:
+        print(f"selfsample submit: {exc}", file=sys.stderr)
+        return EXIT_JOB_FAILED
+    except (Unreachable, TimeoutError) as exc:
+        print(f"selfsample submit: {exc}", file=sys.stderr)
+        return EXIT_UNREACHABLE
+    except KeyboardInterrupt:
+        print("selfsample submit: interrupted; the job keeps running on the server", file=sys.stderr)
+        return 130
+
+
+def _summary(job: dict[str, Any]) -> None:
+    r = job.get("result") or {}
+    resumed = f", resumed from iteration {r['resumed_from']}" if r.get("resumed_from") else ""
+    print(
+        f"job {job['id']} succeeded: {r.get('points')} points after {r.get('iterations')} iterations "
+        f"({r.get('stop_reason')}, {r.get('train_seconds', 0):.1f} s training{resumed})",
+        file=sys.stderr,
+    )
+
+
+class _ProgressBar:
+    """A tqdm bar over the share of training done (0..1000), fed from polled job states.
+
+    Not over iterations: under a time budget a job may end at 14 of 20000
+    iterations, and tqdm's ETA from iterations would say hours. The share and
+    the seconds left come from the server (``progress.fraction`` and
+    ``remaining``), which know both limits.
+    """
+
+    STEPS = 1000
+
+    def __init__(self, disabled: bool, file: Any = None) -> None:
+        self.disabled = disabled
+        self.file = file
+        self.bar = None
+
+    def __enter__(self) -> "_ProgressBar":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+    def update(self, job: dict[str, Any]) -> None:
+        if self.disabled:
+            return
+        from tqdm import tqdm
+
+        progress = job.get("progress") or {}
+        if self.bar is None:
+            self.bar = tqdm(total=self.STEPS, file=self.file or sys.stderr, dynamic_ncols=True,
+                            bar_format="{l_bar}{bar}| [{elapsed}{postfix}]")
+        fraction = 1.0 if job["state"] == "succeeded" else (progress.get("fraction") or 0.0)
+        self.bar.n = round(min(max(fraction, 0.0), 1.0) * self.STEPS)
+        post: dict[str, Any] = {"state": job["state"]}
+        if progress.get("iteration"):
+            post["it"] = progress["iteration"]
+        if progress.get("remaining") is not None and job["state"] == "training":
+            post["left"] = f"{progress['remaining']:.0f}s"
+        if progress.get("loss") is not None:
+            post["loss"] = f"{progress['loss']:.4g}"
+        if progress.get("novelty") is not None:
+            post["novelty"] = f"{progress['novelty']:.3g}"
+        self.bar.set_postfix(post, refresh=False)
+        self.bar.refresh()
