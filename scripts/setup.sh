@@ -2,7 +2,7 @@
 # Sets up a fresh machine: a virtual environment in .venv with the project.
 #   bash scripts/setup.sh          # run the service:  .venv/bin/selfsample serve
 #   bash scripts/setup.sh --test   # also what the tests need (pytest extras,
-#                                  # lint-imports, Chromium for the browser
+#                                  # lint-imports, ruff, mypy, Chromium for the browser
 #                                  # tests, compose)
 # torch is installed first and pinned (2.13.0): on these machines that is a
 # CPU build from local disk, and later installs keep it instead of pulling
