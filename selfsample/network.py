@@ -25,6 +25,7 @@ Deviations from the reference code, and why:
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, replace
 
 import torch
@@ -79,7 +80,7 @@ class SharedMLP(nn.Module):
     def __init__(self, widths: tuple[int, ...]):
         super().__init__()
         layers: list[nn.Module] = []   # widths of length 1: the identity
-        for c_in, c_out in zip(widths[:-1], widths[1:]):
+        for c_in, c_out in itertools.pairwise(widths):
             layers += [nn.Linear(c_in, c_out, bias=False), nn.BatchNorm1d(c_out), nn.ReLU(inplace=True)]
         self.layers = nn.Sequential(*layers)
         self.out_channels = widths[-1]

@@ -89,7 +89,7 @@ def warmup_ema(decay: float):
     def update(ema_params, params, num_averaged) -> None:
         t = float(num_averaged)
         d = min(decay, (1.0 + t) / (10.0 + t))
-        for e, p in zip(ema_params, params):
+        for e, p in zip(ema_params, params, strict=True):
             if e.is_floating_point():
                 e.lerp_(p, 1.0 - d)
             else:                       # BatchNorm's step counters

@@ -252,7 +252,7 @@ class JobRecords:
                     pipe.hget(self.key(_text(job_id)), "owner")
                 owners = pipe.execute()
             with self.conn.pipeline(transaction=False) as pipe:
-                for (job_id, created), owner in zip(ids_scores, owners):
+                for (job_id, created), owner in zip(ids_scores, owners, strict=True):
                     if owner is not None and json.loads(owner) is not None:
                         pipe.zadd(self.owner_key(json.loads(owner)), {_text(job_id): created})
                 pipe.execute()
@@ -265,7 +265,7 @@ class JobRecords:
             for state in JobState:
                 pipe.zcard(self.state_key(state))
             counts = pipe.execute()
-        return {state.value: int(n) for state, n in zip(JobState, counts)}
+        return {state.value: int(n) for state, n in zip(JobState, counts, strict=True)}
 
     # -- writes -------------------------------------------------------------
 

@@ -124,7 +124,7 @@ def _finished_before(records: JobRecords, ids: list, cutoff: float) -> list[JobR
             pipe.hmget(records.key(_text(job_id)), ["finished_at", "updated_at"])
         stamps = pipe.execute()
     due = []
-    for job_id, (finished, updated) in zip(ids, stamps):
+    for job_id, (finished, updated) in zip(ids, stamps, strict=True):
         stamp = json.loads(finished) if finished is not None else None
         if stamp is None and updated is not None:
             stamp = json.loads(updated)

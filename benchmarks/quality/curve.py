@@ -262,7 +262,7 @@ def figures(data: dict[str, Any], folder: Path) -> None:
     for case_name, base in data["baselines"].items():
         crits = CRITERIA[data["cases"][case_name]["kind"]]
         fig, axes = plt.subplots(1, len(crits), figsize=(4.2 * len(crits), 3.4), squeeze=False)
-        for ax, c in zip(axes[0], crits):
+        for ax, c in zip(axes[0], crits, strict=True):
             variants = [v for v, runs in data["runs"].items() if runs.get(case_name, {}).get("points")]
             for variant in variants:
                 series = data["runs"][variant][case_name]["points"]

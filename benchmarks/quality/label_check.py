@@ -62,7 +62,7 @@ def candidate_scores(unit: np.ndarray, k: int) -> dict[str, np.ndarray]:
     tree = cKDTree(unit)
     small, large = max(8, k // 2 - 4), 2 * k + 20
     idx_s, idx_k, idx_l = (tree.query(unit, n)[1] for n in (small, k, large))
-    (w_s, n_s), (w_k, n_k), (w_l, n_l) = _pca(unit, idx_s), _pca(unit, idx_k), _pca(unit, idx_l)
+    (_, n_s), (w_k, n_k), (w_l, n_l) = _pca(unit, idx_s), _pca(unit, idx_k), _pca(unit, idx_l)
     variation_k, variation_l = w_k[:, 0] / w_k.sum(1), w_l[:, 0] / w_l.sum(1)
     tensor = n_s[idx_k].transpose(0, 2, 1) @ n_s[idx_k]
     eig = np.linalg.eigvalsh(tensor)

@@ -84,12 +84,12 @@ def kind_table(results: dict[str, Any], kind: str) -> list[str]:
     for meth in methods:
         rows = [results["runs"][c].get(meth, {}) for c in names]
         # "not run on <kind> cases" is the design (README, Methods), not news
-        notes += [f"- `{meth}` on `{c}`: {r['status']}: {r['reason']}" for c, r in zip(names, rows)
+        notes += [f"- `{meth}` on `{c}`: {r['status']}: {r['reason']}" for c, r in zip(names, rows, strict=True)
                   if r.get("status") in ("skipped", "failed") and not r["reason"].startswith("not run on")]
         if not any(r.get("status") == "ok" for r in rows):
             continue
         cells = [meth]
-        for c, row in zip(names, rows):
+        for c, row in zip(names, rows, strict=True):
             cells += [fmt(metric(row, key, results["runs"][c].get("input"))) for key, _ in cols]
         lines.append("| " + " | ".join(cells) + " |")
     return lines + ([""] + sorted(set(notes)) if notes else [])

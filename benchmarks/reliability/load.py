@@ -139,7 +139,7 @@ def run(seconds: float, pollers: int, streams: int, workers: int, jobs: int, hol
         with stack.api.client() as c:
             ids = [c.post("/v1/jobs", files={"file": ("cube.ply", scan)}, data=job).json()["id"] for _ in range(jobs)]
             for job_id in ids[:workers]:
-                wait_until(lambda: c.get(f"/v1/jobs/{job_id}").json()["state"] == "training", 120,
+                wait_until(lambda job_id=job_id: c.get(f"/v1/jobs/{job_id}").json()["state"] == "training", 120,
                            what="a job per worker to train")
             before = _iteration(c, ids[0])
             report = asyncio.run(_drive(stack.api.url, ids, ids[:workers], seconds, pollers, streams, hold))

@@ -54,7 +54,7 @@ def main() -> None:
         m = min(4096, n // 2)
         sampler = SubsetSampler(sharp, m, 0.85, 0.2, np.random.default_rng(0))
         repeats = 200
-        t_sample, _ = timed(lambda: [sampler.sample() for _ in range(repeats)])
+        t_sample, _ = timed(lambda sampler=sampler, repeats=repeats: [sampler.sample() for _ in range(repeats)])
         print(f"{n:>9} {t_normals:>8.2f}s {t_sharp:>9.2f}s {t_sharp_labels:>12.2f}s "
               f"{t_density:>8.2f}s {t_sparse_labels:>13.2f}s {1000 * t_sample / repeats:>11.2f}ms")
     print("sharpness reuses the given normals; 'sharp labels' and 'sparse labels' are the full "

@@ -98,7 +98,7 @@ def test_sample_batch_stacks_independent_pairs():
     labels = labels_with(10_000, 3000)
     source, target = sampler(labels, m=800).sample_batch(4)
     assert source.shape == target.shape == (4, 800)
-    for s, t in zip(source, target):
+    for s, t in zip(source, target, strict=True):
         assert len(np.intersect1d(s, t)) == 0
         assert labels[t].sum() == 680 and labels[s].sum() == 160
     assert not np.array_equal(target[0], target[1])

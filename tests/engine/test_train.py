@@ -143,7 +143,7 @@ def test_marks_call_back_in_order_and_their_time_is_not_counted():
 
     trainer = make(config(max_iterations=10**6, time_budget=1.5, progress_every=10**6))
     out = trainer.run(marks=[0.5, 1.0], on_mark=slow_snapshot)
-    assert [round(e, 1) >= m for (_, e), m in zip(calls, [0.5, 1.0])] == [True, True]
+    assert [round(e, 1) >= m for (_, e), m in zip(calls, [0.5, 1.0], strict=False)] == [True, True]
     assert calls[0][0] < calls[1][0] < out.iterations
     assert out.stop_reason is StopReason.time_budget
     assert 1.5 <= out.seconds < 2.3          # the two 1 s snapshots are not in it

@@ -90,7 +90,7 @@ def test_a_huge_declared_count_is_refused_without_allocating(tmp_path, count, fm
         header += f"element face {count}\nproperty list uchar int vertex_indices\n"
     body = np.random.default_rng(0).random((200, 3)).astype("<f4")
     data = (header + "end_header\n").encode() + (
-        body.tobytes() if fmt != "ascii" else "".join("%f %f %f\n" % tuple(r) for r in body).encode())
+        body.tobytes() if fmt != "ascii" else "".join("{:f} {:f} {:f}\n".format(*r) for r in body).encode())
     path = tmp_path / "huge.ply"
     path.write_bytes(data)
     outcome, seconds, peak = read_measured(path)
@@ -141,6 +141,6 @@ def test_nan_and_infinite_coordinates_name_the_line(tmp_path, content):
 def test_coordinates_beyond_any_unit_are_refused_before_they_overflow_the_engine(tmp_path):
     path = tmp_path / "far.xyz"
     rows = np.random.default_rng(0).random((150, 3)) * 1e300
-    path.write_text("".join("%.17g %.17g %.17g\n" % tuple(r) for r in rows))
+    path.write_text("".join("{:.17g} {:.17g} {:.17g}\n".format(*r) for r in rows))
     with pytest.raises(ScanError, match="beyond any scan's range"):
         read_scan(path)

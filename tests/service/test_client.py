@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import io
 import threading
 import time
@@ -102,7 +103,7 @@ def test_waiting_polls_at_the_pace_of_the_servers_retry_after(api, tmp_path):
         job = client.submit(scan, TINY_JOB)
         with pytest.raises(TimeoutError):
             client.wait(job["id"], timeout=6.5, on_update=lambda j: polls.append(time.monotonic()))
-    gaps = [b - a for a, b in zip(polls, polls[1:])]
+    gaps = [b - a for a, b in itertools.pairwise(polls)]
     assert len(polls) == 3, gaps          # at 0, 5 and the deadline; a 2-s poller makes 5
     assert 4.8 <= gaps[0] < 6.0
 

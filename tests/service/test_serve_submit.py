@@ -144,7 +144,7 @@ def test_serve_shuts_everything_down_on_sigterm(served):
     proc.send_signal(signal.SIGTERM)
     assert proc.wait(40) == 0
     for pid in children:
-        wait_until(lambda: not Path(f"/proc/{pid}").exists() or _zombie(pid), 10, what=f"child {pid} to exit")
+        wait_until(lambda pid=pid: not Path(f"/proc/{pid}").exists() or _zombie(pid), 10, what=f"child {pid} to exit")
     with pytest.raises(httpx.TransportError):
         httpx.get(f"{url}/healthz", timeout=2)
 

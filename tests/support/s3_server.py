@@ -121,7 +121,7 @@ def start_seaweed(workdir: Path, *, timeout: float = 60.0) -> SeaweedS3:
     data_dir.mkdir(parents=True, exist_ok=True)
     config = workdir / "s3.json"
     config.write_text(json.dumps(_identities()))
-    ports = dict(zip(_PORT_FLAGS, free_ports(len(_PORT_FLAGS))))
+    ports = dict(zip(_PORT_FLAGS, free_ports(len(_PORT_FLAGS)), strict=True))
     args = [
         binary,
         "mini",
