@@ -17,15 +17,20 @@ import argparse
 import signal
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Sequence
+from types import FrameType
+from typing import TYPE_CHECKING, Any, Sequence
 
 import selfsample
 from selfsample.options import CliError, add_job_options, check_writable, job_params_or_fail
 
+if TYPE_CHECKING:
+    from selfsample.events import ProgressEvent
+
 
 # ---- consolidate ---------------------------------------------------------
-def _progress_bar(total: int):
+def _progress_bar(total: int) -> tuple[Any, Callable[[ProgressEvent], None]]:
     from tqdm import tqdm
 
     # tqdm's own ETA would assume every iteration up to max_iterations runs;
@@ -33,7 +38,7 @@ def _progress_bar(total: int):
     bar = tqdm(total=total, unit="it", dynamic_ncols=True, file=sys.stderr,
                bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} [{elapsed}, {rate_fmt}{postfix}]")
 
-    def on_event(ev) -> None:
+    def on_event(ev: ProgressEvent) -> None:
         if ev.stage.value == "training":
             bar.total = ev.max_iterations
             bar.n = ev.iteration
@@ -53,12 +58,12 @@ def _progress_bar(total: int):
     return bar, on_event
 
 
-def _stop_on_sigint() -> "callable":
+def _stop_on_sigint() -> Callable[[], bool]:
     """First Ctrl-C asks the engine to stop (no output is written); a
     second one interrupts at once."""
     requested = {"stop": False}
 
-    def handler(signum, frame):
+    def handler(signum: int, frame: FrameType | None) -> None:
         if requested["stop"]:
             raise KeyboardInterrupt
         requested["stop"] = True

@@ -26,6 +26,7 @@ prints the seconds at 100k and 1M points.
 from __future__ import annotations
 
 import warnings
+from collections.abc import Callable
 
 import numpy as np
 from scipy.cluster.vq import kmeans2
@@ -97,7 +98,7 @@ def sharpness_from_neighbours(normals: np.ndarray, idx: np.ndarray) -> np.ndarra
     return out
 
 
-def _in_spatial_order(points: np.ndarray, compute) -> np.ndarray:
+def _in_spatial_order(points: np.ndarray, compute: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
     """Run ``compute`` on spatially sorted points and return its rows in the input's order."""
     order = spatial_order(points)
     result_sorted = compute(points[order])

@@ -137,7 +137,8 @@ class FeaturePropagation(nn.Module):
         super().__init__()
         self.mlp = SharedMLP((coarse_channels + skip_channels, *widths))
 
-    def forward(self, xyz_fine, feat_fine, xyz_coarse, feat_coarse) -> torch.Tensor:
+    def forward(self, xyz_fine: torch.Tensor, feat_fine: torch.Tensor, xyz_coarse: torch.Tensor,
+                feat_coarse: torch.Tensor) -> torch.Tensor:
         """Inverse-distance interpolation from the 3 nearest coarse points."""
         k = min(3, xyz_coarse.shape[1])
         idx = knn(xyz_fine, xyz_coarse, k)                       # (B, N, 3)

@@ -34,7 +34,7 @@ from selfsample.postfilter import bilateral_filter
 from selfsample.sampling import SubsetSampler
 from selfsample.strays import keep_supported
 from selfsample.synthesis import synthesise
-from selfsample.train import TrainConfig, Trainer, pick_device
+from selfsample.train import TrainConfig, Trainer, TrainOutcome, pick_device
 
 # Below this many positives a balanced target cannot be filled with
 # distinct feature points, so the sampler falls back to uniform random
@@ -321,7 +321,7 @@ def consolidate(
     )
 
 
-def _synth_event(outcome, done: int, total: int) -> ProgressEvent:
+def _synth_event(outcome: TrainOutcome, done: int, total: int) -> ProgressEvent:
     return ProgressEvent(
         stage=Stage.synthesising,
         iteration=outcome.iterations,

@@ -82,11 +82,11 @@ def pick_device(name: str) -> torch.device:
     return torch.device(name)
 
 
-def warmup_ema(decay: float):
+def warmup_ema(decay: float) -> Callable[[Sequence[torch.Tensor], Sequence[torch.Tensor], torch.Tensor | int], None]:
     """EMA whose decay ramps up as (1 + t) / (10 + t): a plain EMA would
     still be mostly the random initialisation after a few hundred steps."""
 
-    def update(ema_params, params, num_averaged) -> None:
+    def update(ema_params: Sequence[torch.Tensor], params: Sequence[torch.Tensor], num_averaged: torch.Tensor | int) -> None:
         t = float(num_averaged)
         d = min(decay, (1.0 + t) / (10.0 + t))
         for e, p in zip(ema_params, params, strict=True):
@@ -278,7 +278,7 @@ class Trainer:
         self.criterion_said_stop = verdict is Verdict.stop
         return self.history[-1]
 
-    def _event(self, start: float, losses: list[float], last: dict | None, reason: StopReason | None) -> ProgressEvent:
+    def _event(self, start: float, losses: list[float], last: dict[str, Any] | None, reason: StopReason | None) -> ProgressEvent:
         cfg = self.cfg
         elapsed = self.elapsed_before + time.monotonic() - start
         done_here = max(self.iteration - (self.resumed_from or 0), 1)

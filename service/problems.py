@@ -122,7 +122,7 @@ def install(app: FastAPI) -> None:
             app.openapi_schema = document_problems(FastAPI.openapi(app))
         return app.openapi_schema
 
-    app.openapi = openapi  # type: ignore[method-assign]
+    app.openapi = openapi
 
 
 UNAVAILABLE = "the job database (Redis) or the file storage is unreachable; retry shortly"
