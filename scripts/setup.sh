@@ -2,7 +2,7 @@
 # Sets up a fresh machine: a virtual environment in .venv with the project.
 #   bash scripts/setup.sh          # run the service:  .venv/bin/selfsample serve
 #   bash scripts/setup.sh --test   # also what the tests need (pytest extras,
-#                                  # lint-imports, Chromium for the browser
+#                                  # lint-imports, ruff, mypy, Chromium for the browser
 #                                  # tests, compose)
 # Every install is held to constraints.txt (pip -c): the versions the tests
 # passed with (scripts/freeze-constraints.sh refreshes it).

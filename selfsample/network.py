@@ -25,6 +25,7 @@ Deviations from the reference code, and why:
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, replace
 
 import torch
@@ -79,7 +80,7 @@ class SharedMLP(nn.Module):
     def __init__(self, widths: tuple[int, ...]):
         super().__init__()
         layers: list[nn.Module] = []   # widths of length 1: the identity
-        for c_in, c_out in zip(widths[:-1], widths[1:]):
+        for c_in, c_out in itertools.pairwise(widths):
             layers += [nn.Linear(c_in, c_out, bias=False), nn.BatchNorm1d(c_out), nn.ReLU(inplace=True)]
         self.layers = nn.Sequential(*layers)
         self.out_channels = widths[-1]
@@ -136,7 +137,8 @@ class FeaturePropagation(nn.Module):
         super().__init__()
         self.mlp = SharedMLP((coarse_channels + skip_channels, *widths))
 
-    def forward(self, xyz_fine, feat_fine, xyz_coarse, feat_coarse) -> torch.Tensor:
+    def forward(self, xyz_fine: torch.Tensor, feat_fine: torch.Tensor, xyz_coarse: torch.Tensor,
+                feat_coarse: torch.Tensor) -> torch.Tensor:
         """Inverse-distance interpolation from the 3 nearest coarse points."""
         k = min(3, xyz_coarse.shape[1])
         idx = knn(xyz_fine, xyz_coarse, k)                       # (B, N, 3)
