@@ -22,8 +22,8 @@ def chamfer(pred: torch.Tensor, target: torch.Tensor, squared: bool = True) -> t
     more forgiving of outliers. Means rather than the paper's sums keep the
     loss scale independent of the subset size.
     """
-    nn_pt = knn(pred, target, 1)[..., 0]          # (B, M) into target
-    nn_tp = knn(target, pred, 1)[..., 0]          # (B, N) into pred
+    nn_pt = knn(pred, target, 1)[..., 0]  # (B, M) into target
+    nn_tp = knn(target, pred, 1)[..., 0]  # (B, N) into pred
     d_pt = (pred - gather(target, nn_pt)).pow(2).sum(-1)
     d_tp = (target - gather(pred, nn_tp)).pow(2).sum(-1)
     if not squared:

@@ -17,10 +17,10 @@ import argparse
 import signal
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from types import FrameType
-from typing import TYPE_CHECKING, Any, Sequence
+from typing import TYPE_CHECKING, Any
 
 import selfsample
 from selfsample.options import CliError, add_job_options, check_writable, job_params_or_fail
@@ -35,8 +35,13 @@ def _progress_bar(total: int) -> tuple[Any, Callable[[ProgressEvent], None]]:
 
     # tqdm's own ETA would assume every iteration up to max_iterations runs;
     # the engine's estimate also knows the time budget, so show that.
-    bar = tqdm(total=total, unit="it", dynamic_ncols=True, file=sys.stderr,
-               bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} [{elapsed}, {rate_fmt}{postfix}]")
+    bar = tqdm(
+        total=total,
+        unit="it",
+        dynamic_ncols=True,
+        file=sys.stderr,
+        bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} [{elapsed}, {rate_fmt}{postfix}]",
+    )
 
     def on_event(ev: ProgressEvent) -> None:
         if ev.stage.value == "training":
@@ -78,8 +83,8 @@ def cmd_consolidate(args: argparse.Namespace) -> int:
     from selfsample.pipeline import consolidate
 
     params = job_params_or_fail(args)
-    scan_format(args.output)                         # unknown extension: fail before training
-    check_writable(Path(args.output))                # so does a folder that is missing or read-only
+    scan_format(args.output)  # unknown extension: fail before training
+    check_writable(Path(args.output))  # so does a folder that is missing or read-only
     cloud = read_scan(args.input)
     bar, on_event = _progress_bar(params.max_iterations)
     started = time.monotonic()
@@ -170,7 +175,7 @@ def run_command(args: argparse.Namespace) -> int:
     except (ScanError, CliError) as exc:
         print(f"selfsample: error: {exc}", file=sys.stderr)
         return 2
-    except RuntimeError as exc:                      # e.g. cuda asked for, none present
+    except RuntimeError as exc:  # e.g. cuda asked for, none present
         print(f"selfsample: error: {exc}", file=sys.stderr)
         return 1
 

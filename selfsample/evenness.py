@@ -37,10 +37,10 @@ def even_subset(points: np.ndarray, n_keep: int, rng: np.random.Generator) -> np
     """``n_keep`` of ``points`` (pass several times more), one per voxel."""
     if n_keep >= len(points):
         return points
-    shuffled = points[rng.permutation(len(points))]    # so the point kept per cell is random
+    shuffled = points[rng.permutation(len(points))]  # so the point kept per cell is random
     origin = shuffled.min(axis=0)
     span = float((shuffled.max(axis=0) - origin).max()) or 1.0
-    small, large = span * 1e-6, span                    # small: every point its own cell
+    small, large = span * 1e-6, span  # small: every point its own cell
     for _ in range(STEPS):
         size = np.sqrt(small * large)
         if len(occupied_cells(shuffled, origin, size)) > n_keep:
@@ -48,6 +48,6 @@ def even_subset(points: np.ndarray, n_keep: int, rng: np.random.Generator) -> np
         else:
             large = size
     kept = shuffled[occupied_cells(shuffled, origin, small)]
-    if len(kept) < n_keep:                              # duplicates only: top up at random
+    if len(kept) < n_keep:  # duplicates only: top up at random
         return shuffled[:n_keep]
     return kept[rng.choice(len(kept), size=n_keep, replace=False)]

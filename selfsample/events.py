@@ -8,13 +8,14 @@ into throttled Redis writes, the CLI into a tqdm bar.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from enum import Enum
-from typing import Any, Callable
+from typing import Any
 
 
 class Stage(str, Enum):
-    preparing = "preparing"      # reading, normalising, labelling
+    preparing = "preparing"  # reading, normalising, labelling
     training = "training"
     synthesising = "synthesising"
     done = "done"
@@ -23,7 +24,7 @@ class Stage(str, Enum):
 class StopReason(str, Enum):
     """Why training ended; recorded in results and job records."""
 
-    converged = "converged"            # the novelty criterion said stop
+    converged = "converged"  # the novelty criterion said stop
     time_budget = "time_budget"
     max_iterations = "max_iterations"
     canceled = "canceled"
@@ -34,14 +35,14 @@ class ProgressEvent:
     stage: Stage
     iteration: int = 0
     max_iterations: int = 0
-    loss: float | None = None          # running mean of the training Chamfer loss
-    novelty: float | None = None       # latest novelty score (see selfsample.novelty)
-    elapsed: float = 0.0               # seconds since training started
-    remaining: float | None = None     # estimated seconds of training left
+    loss: float | None = None  # running mean of the training Chamfer loss
+    novelty: float | None = None  # latest novelty score (see selfsample.novelty)
+    elapsed: float = 0.0  # seconds since training started
+    remaining: float | None = None  # estimated seconds of training left
     stop_reason: StopReason | None = None
     message: str | None = None
-    time_budget: float | None = None   # seconds of training at most
-    fraction: float | None = None      # share of training done, 0..1 (see training_progress)
+    time_budget: float | None = None  # seconds of training at most
+    fraction: float | None = None  # share of training done, 0..1 (see training_progress)
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)

@@ -50,7 +50,7 @@ class Frame:
         return {"centre": [float(c) for c in self.centre], "scale": self.scale}
 
     @classmethod
-    def from_dict(cls, data: dict[str, object]) -> "Frame":
+    def from_dict(cls, data: dict[str, object]) -> Frame:
         return cls(centre=np.asarray(data["centre"], dtype=np.float64), scale=float(data["scale"]))  # type: ignore[arg-type]
 
 

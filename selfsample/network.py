@@ -67,9 +67,9 @@ class NetworkSpec:
     # Feature propagation, coarsest first; one MLP per SA level.
     fp_mlps: tuple[tuple[int, ...], ...] = ((256, 256), (256, 128), (128, 128), (128, 96))
     head: tuple[int, ...] = (64, 32)
-    out_scale: float = 1e-3   # std of the last layer's weights: near-zero offsets at start
+    out_scale: float = 1e-3  # std of the last layer's weights: near-zero offsets at start
 
-    def with_pair_layers(self, n: int) -> "NetworkSpec":
+    def with_pair_layers(self, n: int) -> NetworkSpec:
         """The same network with ``n`` MLP layers per (centre, neighbour) pair at every level."""
         return replace(self, levels=tuple(replace(level, pair_layers=n) for level in self.levels))
 
@@ -79,7 +79,7 @@ class SharedMLP(nn.Module):
 
     def __init__(self, widths: tuple[int, ...]):
         super().__init__()
-        layers: list[nn.Module] = []   # widths of length 1: the identity
+        layers: list[nn.Module] = []  # widths of length 1: the identity
         for c_in, c_out in itertools.pairwise(widths):
             layers += [nn.Linear(c_in, c_out, bias=False), nn.BatchNorm1d(c_out), nn.ReLU(inplace=True)]
         self.layers = nn.Sequential(*layers)
@@ -122,8 +122,8 @@ class SetAbstraction(nn.Module):
         m = max(1, int(xyz.shape[1] * self.spec.ratio))
         k = min(self.spec.k, xyz.shape[1])
         centres = xyz[:, :m]
-        idx = knn(centres, xyz, k)                               # (B, M, k)
-        rel = gather(xyz, idx) - centres.unsqueeze(2)            # (B, M, k, 3)
+        idx = knn(centres, xyz, k)  # (B, M, k)
+        rel = gather(xyz, idx) - centres.unsqueeze(2)  # (B, M, k, 3)
         rel = rel / _neighbour_scale(rel)
         h = gather(self.point_proj(feat), idx) + self.rel_proj(rel)
         c = h.shape[-1]
@@ -137,11 +137,12 @@ class FeaturePropagation(nn.Module):
         super().__init__()
         self.mlp = SharedMLP((coarse_channels + skip_channels, *widths))
 
-    def forward(self, xyz_fine: torch.Tensor, feat_fine: torch.Tensor, xyz_coarse: torch.Tensor,
-                feat_coarse: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self, xyz_fine: torch.Tensor, feat_fine: torch.Tensor, xyz_coarse: torch.Tensor, feat_coarse: torch.Tensor
+    ) -> torch.Tensor:
         """Inverse-distance interpolation from the 3 nearest coarse points."""
         k = min(3, xyz_coarse.shape[1])
-        idx = knn(xyz_fine, xyz_coarse, k)                       # (B, N, 3)
+        idx = knn(xyz_fine, xyz_coarse, k)  # (B, N, 3)
         with torch.no_grad():
             d = (gather(xyz_coarse, idx) - xyz_fine.unsqueeze(2)).norm(dim=-1)
             w = 1.0 / (d + 1e-8)
@@ -156,7 +157,7 @@ class Generator(nn.Module):
     def __init__(self, spec: NetworkSpec | None = None):
         super().__init__()
         self.spec = spec or NetworkSpec()
-        channels = [3]                                           # level 0: absolute xyz
+        channels = [3]  # level 0: absolute xyz
         self.sa = nn.ModuleList()
         for level in self.spec.levels:
             self.sa.append(SetAbstraction(level, channels[-1]))

@@ -40,7 +40,7 @@ from typing import Any
 @dataclass(frozen=True)
 class Evaluation:
     iteration: int
-    loss: float          # running mean of the training loss since the last evaluation
+    loss: float  # running mean of the training loss since the last evaluation
     probe_loss: float
     novelty: float
     drift: float

@@ -38,11 +38,10 @@ def add_job_options(parser: argparse.ArgumentParser, exclude: frozenset[str] = f
             continue
         names.append(name)
         flag = "--" + name.replace("_", "-")
-        help_text = (field.description or "").replace("%", "%%")   # argparse formats help with %
+        help_text = (field.description or "").replace("%", "%%")  # argparse formats help with %
         if field.annotation in (bool, bool | None):
             # Paired flags (--x / --no-x): a boolean that is on by default can be turned off.
-            group.add_argument(flag, dest=name, action=argparse.BooleanOptionalAction, default=None,
-                               help=help_text)
+            group.add_argument(flag, dest=name, action=argparse.BooleanOptionalAction, default=None, help=help_text)
             continue
         default = field.default.value if hasattr(field.default, "value") else field.default
         shown = f" (default: {default})" if default is not None else ""
@@ -52,11 +51,7 @@ def add_job_options(parser: argparse.ArgumentParser, exclude: frozenset[str] = f
 
 def job_params_from_args(args: argparse.Namespace) -> JobParams:
     """JobParams from the parsed flags; raises ValidationError with reasons."""
-    given = {
-        name: getattr(args, name)
-        for name in JobParams.model_fields
-        if getattr(args, name, None) is not None
-    }
+    given = {name: getattr(args, name) for name in JobParams.model_fields if getattr(args, name, None) is not None}
     return JobParams.model_validate(given)
 
 
@@ -81,7 +76,7 @@ def check_writable(path: Path) -> None:
     """Fail before any work when ``path`` cannot be written (a run must not
     train for its whole budget and then lose the result); ``selfsample
     submit`` checks its ``-o`` with it before the upload."""
-    folder = path.parent                             # Path("o.ply").parent is Path(".")
+    folder = path.parent  # Path("o.ply").parent is Path(".")
     if folder.exists() and not folder.is_dir():
         raise CliError(f"cannot write {path}: {folder} is not a folder")
     if not folder.is_dir():

@@ -98,12 +98,14 @@ def mst_signs(points: np.ndarray, normals: np.ndarray, k: int = ORIENT_K) -> np.
     seeds = _seeds(points, label, parts)
     tree = tree.tocoo()
     graph = coo_matrix(
-        (np.ones(len(tree.data) + parts), (np.concatenate([tree.row, np.full(parts, n)]),
-                                           np.concatenate([tree.col, seeds]))),
+        (
+            np.ones(len(tree.data) + parts),
+            (np.concatenate([tree.row, np.full(parts, n)]), np.concatenate([tree.col, seeds])),
+        ),
         shape=(n + 1, n + 1),
     ).tocsr()
     _, parent = breadth_first_order(graph, n, directed=False, return_predecessors=True)
-    flip = np.zeros(n + 1, dtype=bool)                 # flip[i]: i disagrees with its parent
+    flip = np.zeros(n + 1, dtype=bool)  # flip[i]: i disagrees with its parent
     child = np.flatnonzero(parent[:n] >= 0)
     up = parent[child]
     inner = up < n
@@ -117,7 +119,7 @@ def mst_signs(points: np.ndarray, normals: np.ndarray, k: int = ORIENT_K) -> np.
 def _seeds(points: np.ndarray, label: np.ndarray, parts: int) -> np.ndarray:
     """Per part, the index of its point farthest from the part's centroid."""
     dist = np.linalg.norm(points - _centroids(points, label, parts)[label], axis=1)
-    order = np.lexsort((-dist, label))                 # by part, farthest first
+    order = np.lexsort((-dist, label))  # by part, farthest first
     first = np.flatnonzero(np.r_[True, label[order][1:] != label[order][:-1]])
     return order[first]
 

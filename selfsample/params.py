@@ -26,7 +26,6 @@ from __future__ import annotations
 
 from enum import Enum
 from typing import Literal
-
 from urllib.parse import urlsplit
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
@@ -66,12 +65,12 @@ MODE_DEFAULTS: dict[Mode, ModeDefaults] = {
     # precision of the output but pulls points off the edges (edge recall
     # 0.85 -> 0.71 on the benchmark's fandisk); ask for it for cleaner normals.
     Mode.sharp: ModeDefaults(k=40, p_target=0.85, p_source=0.2, lr=2e-3, batch_size=2),
-    Mode.sparse: ModeDefaults(k=10, p_target=0.9, p_source=0.1, lr=1e-3, batch_size=2,
-                              even_density=True),
+    Mode.sparse: ModeDefaults(k=10, p_target=0.9, p_source=0.1, lr=1e-3, batch_size=2, even_density=True),
     # p_target/p_source are unused by the random sampler but kept concrete so
     # a resolved model never carries None.
-    Mode.denoise: ModeDefaults(k=40, p_target=0.5, p_source=0.5, lr=2e-3, batch_size=2,
-                               post_filter="bilateral", post_filter_passes=2),
+    Mode.denoise: ModeDefaults(
+        k=40, p_target=0.5, p_source=0.5, lr=2e-3, batch_size=2, post_filter="bilateral", post_filter_passes=2
+    ),
 }
 
 
@@ -91,39 +90,35 @@ class JobParams(BaseModel):
         le=20_000_000,
         description="points in the output; default: 4x the input",
     )
-    time_budget: float = Field(
-        300.0, gt=0, le=7 * 24 * 3600, description="wall-clock seconds of training at most"
-    )
-    max_iterations: int = Field(
-        20_000, ge=1, le=10_000_000, description="training iterations at most"
-    )
+    time_budget: float = Field(300.0, gt=0, le=7 * 24 * 3600, description="wall-clock seconds of training at most")
+    max_iterations: int = Field(20_000, ge=1, le=10_000_000, description="training iterations at most")
     min_iterations: int | None = Field(
-        None, ge=0, description="the stop criterion never fires before this many iterations; default: 300, or max_iterations if smaller"
+        None,
+        ge=0,
+        description="the stop criterion never fires before this many iterations; default: 300, or max_iterations if smaller",
     )
     subset_size: int | None = Field(
-        None, ge=64, le=200_000, description="points per source subset; default: 10% of the input within [2048, 2048 on CPU / 8192 on CUDA]"
+        None,
+        ge=64,
+        le=200_000,
+        description="points per source subset; default: 10% of the input within [2048, 2048 on CPU / 8192 on CUDA]",
     )
     target_size: int | None = Field(
-        None, ge=64, le=800_000,
+        None,
+        ge=64,
+        le=800_000,
         description="points per target subset; default: as many as the balance allows, up to 4x subset_size",
     )
-    p_target: float | None = Field(
-        None, ge=0.0, le=1.0, description="share of positive points in each target subset"
-    )
-    p_source: float | None = Field(
-        None, ge=0.0, le=1.0, description="share of positive points in each source subset"
-    )
+    p_target: float | None = Field(None, ge=0.0, le=1.0, description="share of positive points in each target subset")
+    p_source: float | None = Field(None, ge=0.0, le=1.0, description="share of positive points in each source subset")
     k: int | None = Field(None, ge=3, le=256, description="neighbours for normals and labels")
     lr: float | None = Field(None, gt=0, le=1.0, description="Adam learning rate")
     batch_size: int | None = Field(None, ge=1, le=64, description="subset pairs per iteration")
-    eval_interval: int = Field(
-        50, ge=1, le=100_000, description="iterations between novelty evaluations"
-    )
-    patience: int = Field(
-        8, ge=1, le=1000, description="evaluations without improvement before stopping"
-    )
+    eval_interval: int = Field(50, ge=1, le=100_000, description="iterations between novelty evaluations")
+    patience: int = Field(8, ge=1, le=1000, description="evaluations without improvement before stopping")
     chamfer: ChamferKind = Field(
-        "plain", description="plain point distances in the Chamfer loss (robust to noise), or squared (the paper's equation)"
+        "plain",
+        description="plain point distances in the Chamfer loss (robust to noise), or squared (the paper's equation)",
     )
     lr_schedule: LrSchedule = Field(
         "cosine", description="constant, or cosine: decay to near zero as the time budget (or iteration cap) runs out"
@@ -148,7 +143,8 @@ class JobParams(BaseModel):
     device: DeviceName = Field("auto", description="auto (cuda when present), cpu or cuda")
     label: str | None = Field(None, max_length=200, description="free text shown in job lists")
     callback_url: str | None = Field(
-        None, max_length=2000,
+        None,
+        max_length=2000,
         description="http(s) URL the service POSTs a signed JSON notice to when the job ends "
         "(the engine ignores it; the server must allow its host)",
     )
@@ -172,21 +168,21 @@ class JobParams(BaseModel):
         if not parts.hostname:
             raise ValueError("callback_url must name a host")
         if parts.username is not None or parts.password is not None:
-            raise ValueError("callback_url must not carry credentials (user:password@); "
-                             "deliveries are signed instead")
+            raise ValueError("callback_url must not carry credentials (user:password@); deliveries are signed instead")
         return value
 
     @model_validator(mode="after")
-    def _check_fractions(self) -> "JobParams":
+    def _check_fractions(self) -> JobParams:
         if self.p_target is not None and self.p_source is not None:
             if self.p_source > self.p_target:
                 raise ValueError("p_source must not exceed p_target (the paper: 0 <= p_S <= p_T <= 1)")
         if self.min_iterations is not None and self.min_iterations > self.max_iterations:
             raise ValueError(
-                f"min_iterations ({self.min_iterations}) must not exceed max_iterations ({self.max_iterations})")
+                f"min_iterations ({self.min_iterations}) must not exceed max_iterations ({self.max_iterations})"
+            )
         return self
 
-    def resolved(self) -> "JobParams":
+    def resolved(self) -> JobParams:
         """A copy with every per-mode default filled in (subset_size/points stay
         input-dependent and are resolved by :func:`resolve_sizes`)."""
         d = MODE_DEFAULTS[self.mode]
@@ -197,11 +193,15 @@ class JobParams(BaseModel):
                 "p_source": self.p_source if self.p_source is not None else d.p_source,
                 "lr": self.lr if self.lr is not None else d.lr,
                 "batch_size": self.batch_size if self.batch_size is not None else d.batch_size,
-                "min_iterations": (self.min_iterations if self.min_iterations is not None
-                                   else min(DEFAULT_MIN_ITERATIONS, self.max_iterations)),
+                "min_iterations": (
+                    self.min_iterations
+                    if self.min_iterations is not None
+                    else min(DEFAULT_MIN_ITERATIONS, self.max_iterations)
+                ),
                 "post_filter": self.post_filter if self.post_filter is not None else d.post_filter,
-                "post_filter_passes": (self.post_filter_passes if self.post_filter_passes is not None
-                                       else d.post_filter_passes),
+                "post_filter_passes": (
+                    self.post_filter_passes if self.post_filter_passes is not None else d.post_filter_passes
+                ),
                 "even_density": self.even_density if self.even_density is not None else d.even_density,
             }
         )

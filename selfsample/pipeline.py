@@ -14,9 +14,10 @@ reports leaves through the progress callback.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 import torch
@@ -27,9 +28,9 @@ from selfsample.frame import Frame, fit_frame
 from selfsample.io import PointCloud
 from selfsample.labels import density, estimate_normals, label_points
 from selfsample.network import NetworkSpec
-from selfsample.params import JobParams, Mode, default_output_points, default_subset_size, default_target_size
 from selfsample.orient import orient_normals
 from selfsample.outliers import drop_outliers, inlier_mask
+from selfsample.params import JobParams, Mode, default_output_points, default_subset_size, default_target_size
 from selfsample.postfilter import bilateral_filter
 from selfsample.sampling import SubsetSampler
 from selfsample.strays import keep_supported
@@ -41,9 +42,9 @@ from selfsample.train import TrainConfig, Trainer, TrainOutcome, pick_device
 # subsets (the paper's advice for low-resolution inputs).
 MIN_POSITIVES = 64
 NORMAL_K = 16
-STRAY_MARGIN = 0.03         # synthesise this much more, so outliers and strays can go
-SPARSE_MAX_P_TARGET = 0.9   # the candle demo's p_T: never ask for more
-EVEN_OVERSAMPLE = 5.0       # even_density synthesises this many times the points asked for
+STRAY_MARGIN = 0.03  # synthesise this much more, so outliers and strays can go
+SPARSE_MAX_P_TARGET = 0.9  # the candle demo's p_T: never ask for more
+EVEN_OVERSAMPLE = 5.0  # even_density synthesises this many times the points asked for
 PAIR_LAYERS: int | None = None  # MLP layers per neighbour pair (None: NetworkSpec's own)
 
 
@@ -51,7 +52,7 @@ def _cpu_has_bf16() -> bool:
     """bf16 matrix units (AVX512-BF16 or AMX); elsewhere bf16 is emulated and slower."""
     try:
         return bool(torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported())
-    except AttributeError:      # a torch without these probes
+    except AttributeError:  # a torch without these probes
         return False
 
 
@@ -60,10 +61,10 @@ CPU_BF16 = _cpu_has_bf16()  # bf16 autocast on CPU (README, "Figures": 1.45x, qu
 
 @dataclass
 class ConsolidationResult:
-    points: np.ndarray                  # (N, 3) float64, the input's coordinates and units
-    normals: np.ndarray                 # (N, 3) float32 unit normals of the output, oriented outward
-    labels: np.ndarray                  # (n_input,) bool, positives of the input (outliers: False)
-    history: list[dict[str, Any]]       # one Evaluation dict per novelty evaluation
+    points: np.ndarray  # (N, 3) float64, the input's coordinates and units
+    normals: np.ndarray  # (N, 3) float32 unit normals of the output, oriented outward
+    labels: np.ndarray  # (n_input,) bool, positives of the input (outliers: False)
+    history: list[dict[str, Any]]  # one Evaluation dict per novelty evaluation
     stop_reason: StopReason
     iterations: int
     train_seconds: float
@@ -72,8 +73,8 @@ class ConsolidationResult:
     device: str
     subset_size: int = 0
     target_size: int = 0
-    balanced: bool = True               # False when the uniform fallback was used
-    outliers: int = 0                   # input points removed as outliers
+    balanced: bool = True  # False when the uniform fallback was used
+    outliers: int = 0  # input points removed as outliers
     params: dict[str, Any] = field(default_factory=dict)
 
 
@@ -84,10 +85,10 @@ class Prepared:
     ``unit`` holds the input's inliers in the unit frame; ``labels`` are theirs.
     """
 
-    params: JobParams                   # resolved, with sparse mode's p_T filled in
+    params: JobParams  # resolved, with sparse mode's p_T filled in
     frame: Frame
     unit: np.ndarray
-    inliers: np.ndarray                 # (n_input,) bool
+    inliers: np.ndarray  # (n_input,) bool
     labels: np.ndarray
     balanced: bool
     subset_size: int
@@ -101,16 +102,22 @@ class Prepared:
     def sampler(self, rng: np.random.Generator) -> SubsetSampler:
         """A sampler built like the training one (synthesis draws its subsets with it)."""
         p = self.params
-        return SubsetSampler(self.labels if self.balanced else None, self.subset_size, p.p_target, p.p_source,
-                             rng, n_points=len(self.unit), target_size=self.target_size)
+        return SubsetSampler(
+            self.labels if self.balanced else None,
+            self.subset_size,
+            p.p_target,
+            p.p_source,
+            rng,
+            n_points=len(self.unit),
+            target_size=self.target_size,
+        )
 
 
 def inliers_and_labels(unit: np.ndarray, p: JobParams) -> tuple[np.ndarray, np.ndarray]:
     """(n,) inlier mask of the unit-frame input, and the inliers' labels."""
     inliers = inlier_mask(unit) if p.remove_outliers else np.ones(len(unit), dtype=bool)
     n = int(inliers.sum())
-    labels = (np.zeros(n, dtype=bool) if p.mode is Mode.denoise
-              else label_points(unit[inliers], p.mode, p.k, p.seed))
+    labels = np.zeros(n, dtype=bool) if p.mode is Mode.denoise else label_points(unit[inliers], p.mode, p.k, p.seed)
     return inliers, labels
 
 
@@ -158,8 +165,9 @@ def resolve_target_size(params: JobParams, n_points: int, subset_size: int, n_po
     return default_target_size(n_points, subset_size, n_positives or 0, p_target)
 
 
-def train_config(p: JobParams, subset_size: int, target_size: int | None = None,
-                 device: torch.device | None = None) -> TrainConfig:
+def train_config(
+    p: JobParams, subset_size: int, target_size: int | None = None, device: torch.device | None = None
+) -> TrainConfig:
     """TrainConfig from resolved JobParams."""
     return TrainConfig(
         subset_size=subset_size,
@@ -205,8 +213,12 @@ def prepare(cloud: PointCloud, params: JobParams) -> Prepared:
 
 
 def make_trainer(prep: Prepared) -> Trainer:
-    return Trainer(prep.unit, prep.labels if prep.balanced else None,
-                   train_config(prep.params, prep.subset_size, prep.target_size, prep.device), prep.device)
+    return Trainer(
+        prep.unit,
+        prep.labels if prep.balanced else None,
+        train_config(prep.params, prep.subset_size, prep.target_size, prep.device),
+        prep.device,
+    )
 
 
 def synthesise_output(
@@ -235,8 +247,7 @@ def synthesise_output(
     n_make = int(np.ceil(n_even * (1 + margin)))
     new = np.empty((0, 3))
     if n_new > 0:
-        new = synthesise(model, prep.unit, n_make, prep.sampler(rng), prep.device, autocast=autocast,
-                         on_chunk=on_chunk)
+        new = synthesise(model, prep.unit, n_make, prep.sampler(rng), prep.device, autocast=autocast, on_chunk=on_chunk)
         if p.remove_outliers:
             # The same test as on the input: what G made of an outlier the
             # input test missed is as isolated in the output as it was there.
@@ -282,8 +293,15 @@ def consolidate(
     """
     emit = on_event or (lambda ev: None)
     p = params.resolved()
-    emit(ProgressEvent(stage=Stage.preparing, max_iterations=p.max_iterations, message="labelling points",
-                       time_budget=p.time_budget, fraction=0.0))
+    emit(
+        ProgressEvent(
+            stage=Stage.preparing,
+            max_iterations=p.max_iterations,
+            message="labelling points",
+            time_budget=p.time_budget,
+            fraction=0.0,
+        )
+    )
     prep = prepare(cloud, params)
     p = prep.params
     trainer = make_trainer(prep)
@@ -294,14 +312,26 @@ def consolidate(
     n_out = p.points or default_output_points(len(cloud.points))
     emit(_synth_event(outcome, 0, n_out))
     points, normals = synthesise_output(
-        prep, outcome.model, n_out, autocast=trainer.use_autocast,
+        prep,
+        outcome.model,
+        n_out,
+        autocast=trainer.use_autocast,
         input_points=np.asarray(cloud.points)[prep.inliers],
         input_normals=None if cloud.normals is None else np.asarray(cloud.normals)[prep.inliers],
         on_chunk=lambda done, total: emit(_synth_event(outcome, done, total)),
     )
-    emit(ProgressEvent(stage=Stage.done, iteration=outcome.iterations, max_iterations=p.max_iterations,
-                       elapsed=outcome.seconds, remaining=0.0, stop_reason=outcome.stop_reason,
-                       time_budget=p.time_budget, fraction=1.0))
+    emit(
+        ProgressEvent(
+            stage=Stage.done,
+            iteration=outcome.iterations,
+            max_iterations=p.max_iterations,
+            elapsed=outcome.seconds,
+            remaining=0.0,
+            stop_reason=outcome.stop_reason,
+            time_budget=p.time_budget,
+            fraction=1.0,
+        )
+    )
     return ConsolidationResult(
         points=points,
         normals=normals,
@@ -329,5 +359,5 @@ def _synth_event(outcome: TrainOutcome, done: int, total: int) -> ProgressEvent:
         elapsed=outcome.seconds,
         stop_reason=outcome.stop_reason,
         message=f"{done}/{total} points",
-        fraction=1.0,                   # of training: synthesis follows a finished training
+        fraction=1.0,  # of training: synthesis follows a finished training
     )

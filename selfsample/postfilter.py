@@ -45,8 +45,8 @@ def bilateral_filter(points: np.ndarray, passes: int) -> tuple[np.ndarray, np.nd
     ps.insert_range(pts.ravel())
     ps.add_normal_map()
     psp.jet_estimate_normals(ps, NORMAL_K)
-    psp.mst_orient_normals(ps, NORMAL_K)   # marks unorientable points removed ...
-    ps.cancel_removals()                   # ... which keep their (unoriented) normal here
+    psp.mst_orient_normals(ps, NORMAL_K)  # marks unorientable points removed ...
+    ps.cancel_removals()  # ... which keep their (unoriented) normal here
     for _ in range(passes):
         psp.bilateral_smooth_point_set(ps, BILATERAL_K, 0.0, SHARPNESS_ANGLE)
     out = np.array([(p.x(), p.y(), p.z()) for p in ps.points()], dtype=np.float64).reshape(-1, 3)

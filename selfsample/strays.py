@@ -33,8 +33,9 @@ def support_ratio(points: np.ndarray, reference: np.ndarray, k: int = K) -> np.n
     return dist / np.maximum(r_k[nearest], 1e-12)
 
 
-def keep_supported(points: np.ndarray, reference: np.ndarray, n_keep: int, rng: np.random.Generator,
-                   max_ratio: float = MAX_RATIO) -> np.ndarray:
+def keep_supported(
+    points: np.ndarray, reference: np.ndarray, n_keep: int, rng: np.random.Generator, max_ratio: float = MAX_RATIO
+) -> np.ndarray:
     """``n_keep`` of ``points`` (pass a few percent more than needed), strays
     first out; if too many are strays, the best supported of them fill up."""
     ratio = support_ratio(points, reference)

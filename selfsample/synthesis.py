@@ -16,7 +16,7 @@ the output plus one batch, whatever size is asked for.
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 import torch

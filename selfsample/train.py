@@ -19,9 +19,10 @@ from __future__ import annotations
 import math
 import os
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -52,20 +53,20 @@ class TrainConfig:
     seed: int
     target_size: int | None = None  # None: the same as subset_size
     squared_loss: bool = True
-    lr_schedule: str = "cosine"     # or "constant"; see lr_factor_at()
-    lr_floor: float = 0.02          # the cosine ends at this share of lr
+    lr_schedule: str = "cosine"  # or "constant"; see lr_factor_at()
+    lr_floor: float = 0.02  # the cosine ends at this share of lr
     ema_decay: float = 0.995
     probes: int = 2
     lr_factor: float = 0.3
     lr_drops: int = 2
-    progress_every: int = 10        # iterations between plain progress events
-    autocast: bool | None = None    # None: bf16 on CUDA, off on CPU
+    progress_every: int = 10  # iterations between plain progress events
+    autocast: bool | None = None  # None: bf16 on CUDA, off on CPU
     spec: NetworkSpec = field(default_factory=NetworkSpec)
 
 
 @dataclass
 class TrainOutcome:
-    model: torch.nn.Module          # the weight average, in eval mode
+    model: torch.nn.Module  # the weight average, in eval mode
     stop_reason: StopReason
     iterations: int
     seconds: float
@@ -86,13 +87,15 @@ def warmup_ema(decay: float) -> Callable[[Sequence[torch.Tensor], Sequence[torch
     """EMA whose decay ramps up as (1 + t) / (10 + t): a plain EMA would
     still be mostly the random initialisation after a few hundred steps."""
 
-    def update(ema_params: Sequence[torch.Tensor], params: Sequence[torch.Tensor], num_averaged: torch.Tensor | int) -> None:
+    def update(
+        ema_params: Sequence[torch.Tensor], params: Sequence[torch.Tensor], num_averaged: torch.Tensor | int
+    ) -> None:
         t = float(num_averaged)
         d = min(decay, (1.0 + t) / (10.0 + t))
         for e, p in zip(ema_params, params, strict=True):
             if e.is_floating_point():
                 e.lerp_(p, 1.0 - d)
-            else:                       # BatchNorm's step counters
+            else:  # BatchNorm's step counters
                 e.copy_(p)
 
     return update
@@ -143,8 +146,13 @@ class Trainer:
         torch.manual_seed(config.seed)
         n = self.points_np.shape[0]
         self.sampler = SubsetSampler(
-            labels, config.subset_size, config.p_target, config.p_source, self.rng,
-            n_points=n, target_size=config.target_size,
+            labels,
+            config.subset_size,
+            config.p_target,
+            config.p_source,
+            self.rng,
+            n_points=n,
+            target_size=config.target_size,
         )
         self.model = Generator(config.spec).to(device)
         self.ema = AveragedModel(self.model, multi_avg_fn=warmup_ema(config.ema_decay), use_buffers=True)
@@ -154,8 +162,13 @@ class Trainer:
         # Probes come from their own RNG so they do not depend on how far
         # training got; the training RNG stays untouched by evaluation.
         probe_sampler = SubsetSampler(
-            labels, config.subset_size, config.p_target, config.p_source, np.random.default_rng(config.seed + 1),
-            n_points=n, target_size=config.target_size,
+            labels,
+            config.subset_size,
+            config.p_target,
+            config.p_source,
+            np.random.default_rng(config.seed + 1),
+            n_points=n,
+            target_size=config.target_size,
         )
         src, tgt = probe_sampler.sample_batch(config.probes)
         self.probe_src = self.points[torch.from_numpy(src).to(device)]
@@ -168,8 +181,8 @@ class Trainer:
         self.history: list[dict[str, Any]] = []
         self.resumed_from: int | None = None
         self.criterion_said_stop = False
-        self.lr_scale = 1.0             # the novelty criterion's cuts, multiplied
-        self.fraction = 0.0             # share of the budget (time or iterations) used
+        self.lr_scale = 1.0  # the novelty criterion's cuts, multiplied
+        self.fraction = 0.0  # share of the budget (time or iterations) used
 
     # ---- one step -------------------------------------------------------
     def step(self) -> float:
@@ -278,15 +291,16 @@ class Trainer:
         self.criterion_said_stop = verdict is Verdict.stop
         return self.history[-1]
 
-    def _event(self, start: float, losses: list[float], last: dict[str, Any] | None, reason: StopReason | None) -> ProgressEvent:
+    def _event(
+        self, start: float, losses: list[float], last: dict[str, Any] | None, reason: StopReason | None
+    ) -> ProgressEvent:
         cfg = self.cfg
         elapsed = self.elapsed_before + time.monotonic() - start
         done_here = max(self.iteration - (self.resumed_from or 0), 1)
-        per_iter = (time.monotonic() - start) / done_here   # this attempt's pace (a resume may run elsewhere)
-        fraction, remaining = training_progress(self.iteration, cfg.max_iterations, elapsed, cfg.time_budget,
-                                                per_iter)
+        per_iter = (time.monotonic() - start) / done_here  # this attempt's pace (a resume may run elsewhere)
+        fraction, remaining = training_progress(self.iteration, cfg.max_iterations, elapsed, cfg.time_budget, per_iter)
         if reason is not None and reason is not StopReason.canceled:
-            fraction = 1.0                  # converged early: training is done all the same
+            fraction = 1.0  # converged early: training is done all the same
         loss = float(np.mean(losses)) if losses else (last["loss"] if last else None)
         return ProgressEvent(
             stage=Stage.training,
@@ -343,7 +357,7 @@ class Trainer:
         torch.set_rng_state(state["torch_rng"])
         self.rng.bit_generator.state = state["np_rng"]
         self.criterion.load_state_dict(state["criterion"])
-        self.lr_scale = state.get("lr_scale", self.cfg.lr_factor ** self.criterion.drops_done)
+        self.lr_scale = state.get("lr_scale", self.cfg.lr_factor**self.criterion.drops_done)
         self.history = list(state["history"])
         prev = state["prev_probe_out"]
         self.prev_probe_out = None if prev is None else prev.to(self.device)

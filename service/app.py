@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import logging
 import re
+from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
-from typing import AsyncIterator
 
 from fastapi import FastAPI, Request, Response
 from fastapi.middleware.cors import CORSMiddleware
@@ -22,11 +22,6 @@ from redis.exceptions import ConnectionError as RedisConnectionError
 from redis.exceptions import TimeoutError as RedisTimeoutError
 
 import selfsample
-from worker import queue as jobqueue
-from worker.records import JobRecords
-from worker.settings import Settings, get_settings
-from worker.storage import StorageError, StorageFull, open_storage
-
 from service import problems
 from service.context import Services
 from service.metrics import Metrics, MetricsMiddleware
@@ -34,6 +29,10 @@ from service.problems import problem
 from service.routes import health, jobs
 from service.security_headers import SecurityHeadersMiddleware
 from service.uploads import sweep_stale_uploads
+from worker import queue as jobqueue
+from worker.records import JobRecords
+from worker.settings import Settings, get_settings
+from worker.storage import StorageError, StorageFull, open_storage
 
 log = logging.getLogger("selfsample.service")
 

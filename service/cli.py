@@ -12,11 +12,11 @@ from __future__ import annotations
 
 import argparse
 import sys
-from typing import Sequence
+from collections.abc import Sequence
 
 from selfsample.cli import add_engine_commands, root_parser, run_command
-from service.submit import add_submit_parser
 from service.serve import add_serve_parser
+from service.submit import add_submit_parser
 from worker.gc_command import add_gc_parser
 
 

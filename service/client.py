@@ -24,14 +24,15 @@ exiting non-zero.
 from __future__ import annotations
 
 import os
-import re
 import random
+import re
 import tempfile
 import time
 import uuid
+from collections.abc import Callable, Iterator
 from email.utils import parsedate_to_datetime
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any
 
 import httpx
 
@@ -40,8 +41,8 @@ from worker.storage import file_sha256
 TERMINAL = {"succeeded", "failed", "canceled"}
 RETRY_STATUS = {429, 500, 502, 503, 504}
 
-POLL_DEFAULT = 2.0   # seconds between polls when the server gives no Retry-After
-POLL_FLOOR = 0.5     # never poll faster than this, whatever a server says
+POLL_DEFAULT = 2.0  # seconds between polls when the server gives no Retry-After
+POLL_FLOOR = 0.5  # never poll faster than this, whatever a server says
 POLL_CEILING = 30.0  # nor slower: a finished job is noticed within this
 
 _SHA256_ETAG = re.compile(r'(?:W/)?"([0-9a-f]{64})"')
@@ -107,7 +108,7 @@ class SelfsampleClient:
         self.backoff = backoff
         self.max_backoff = max_backoff
 
-    def __enter__(self) -> "SelfsampleClient":
+    def __enter__(self) -> SelfsampleClient:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -118,7 +119,9 @@ class SelfsampleClient:
 
     # -- plumbing -------------------------------------------------------------
 
-    def _request(self, method: str, url: str, *, make_files: Callable[[], Any] | None = None, **kwargs) -> httpx.Response:
+    def _request(
+        self, method: str, url: str, *, make_files: Callable[[], Any] | None = None, **kwargs
+    ) -> httpx.Response:
         last: Exception | None = None
         for attempt in range(self.retries + 1):
             files = make_files() if make_files else None
@@ -255,7 +258,7 @@ class SelfsampleClient:
                 with self.http.stream("GET", url, params=params, headers=headers) as r:
                     resumed = r.status_code == 206 and r.headers.get("content-range", "").startswith(f"bytes {have}-")
                     if headers and not resumed and r.status_code in (206, 416):
-                        tmp.write_bytes(b"")   # not the range asked for: start over
+                        tmp.write_bytes(b"")  # not the range asked for: start over
                         continue
                     if r.status_code >= 400:
                         r.read()
@@ -264,7 +267,7 @@ class SelfsampleClient:
                         raise ApiError(r.status_code, reason_of(r))
                     etag = r.headers.get("etag")
                     with open(tmp, "ab" if resumed else "wb") as f:
-                        for chunk in r.iter_bytes():   # as it arrives: a cut keeps what came
+                        for chunk in r.iter_bytes():  # as it arrives: a cut keeps what came
                             f.write(chunk)
                 return etag
             except (httpx.TransportError, _Retry) as exc:

@@ -14,11 +14,10 @@ from fastapi import Depends, Request
 from redis import Redis
 from redis.asyncio import Redis as AsyncRedis
 
+from service.metrics import Metrics
 from worker.records import JobRecords
 from worker.settings import Settings
 from worker.storage import Storage
-
-from service.metrics import Metrics
 
 
 @dataclass

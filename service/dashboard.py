@@ -24,7 +24,6 @@ from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel
 
 from selfsample.params import MODE_DEFAULTS, JobParams, ModeDefaults
-
 from service.security_headers import page_policy
 
 STATIC_DIR = Path(__file__).parent / "static"

@@ -14,7 +14,7 @@ the download must be verifiable and resumable:
 
 from __future__ import annotations
 
-from typing import Iterator
+from collections.abc import Iterator
 
 from fastapi import HTTPException, Request, Response
 from fastapi.responses import FileResponse, StreamingResponse
@@ -29,8 +29,10 @@ DOWNLOAD_RESPONSES = {
     206: {"description": "the requested byte range (local storage; `Range: bytes=a-b`)"},
     304: {"description": "`If-None-Match` names the file's ETag: the caller has it already"},
     # Starlette's own answer, empty text/plain rather than a problem (service/problems.py)
-    416: {"description": "the requested range starts past the end of the file (`Content-Range: bytes */size`)",
-          "content": {"text/plain": {}}},
+    416: {
+        "description": "the requested range starts past the end of the file (`Content-Range: bytes */size`)",
+        "content": {"text/plain": {}},
+    },
 }
 
 

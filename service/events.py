@@ -19,15 +19,14 @@ Event ids are the Redis stream ids: strictly increasing.
 from __future__ import annotations
 
 import json
-from typing import AsyncIterator
+from collections.abc import AsyncIterator
 
 import anyio
 from redis.asyncio import Redis as AsyncRedis
 from sse_starlette.sse import ServerSentEvent
 
-from worker.records import JobRecord, JobRecords, JobState
-
 from service.schemas import job_view
+from worker.records import JobRecord, JobRecords, JobState
 
 BLOCK_MS = 1000
 
@@ -59,8 +58,13 @@ async def job_events(
         if record.state.terminal:
             yield _end(record, cursor)
             return
-        snapshot = {"id": job_id, "state": record.state.value, "progress": record.progress,
-                    "message": None, "attempts": record.attempts}
+        snapshot = {
+            "id": job_id,
+            "state": record.state.value,
+            "progress": record.progress,
+            "message": None,
+            "attempts": record.attempts,
+        }
         yield ServerSentEvent(event="state", id=cursor, data=json.dumps(snapshot))
     while True:
         answer = await stream.xread({key: cursor}, block=BLOCK_MS, count=100)

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import logging
 import time
-from typing import Callable
+from collections.abc import Callable
 
 from prometheus_client import CollectorRegistry, Counter, Histogram, generate_latest
 from prometheus_client.core import GaugeMetricFamily
@@ -52,15 +52,11 @@ class Metrics:
             ["method", "route"],
             registry=self.registry,
         )
-        self.jobs_submitted = Counter(
-            "selfsample_jobs_submitted", "jobs created", ["mode"], registry=self.registry
-        )
+        self.jobs_submitted = Counter("selfsample_jobs_submitted", "jobs created", ["mode"], registry=self.registry)
         self.uploads_rejected = Counter(
             "selfsample_uploads_rejected", "uploads refused", ["reason"], registry=self.registry
         )
-        self.upload_bytes = Counter(
-            "selfsample_upload_bytes", "bytes of accepted scans", registry=self.registry
-        )
+        self.upload_bytes = Counter("selfsample_upload_bytes", "bytes of accepted scans", registry=self.registry)
 
     def watch_queue(self, read: Callable[[], tuple[dict[str, int], int, int]]) -> None:
         self.registry.register(_QueueCollector(read))

@@ -14,8 +14,9 @@ FastAPI's own 422 puts that list in ``detail``; the handlers here move it to
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from http import HTTPStatus
-from typing import Any, Iterable
+from typing import Any
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
@@ -82,8 +83,11 @@ def field_errors(raw: Iterable[dict[str, Any]]) -> list[FieldError]:
         loc = [p if isinstance(p, int) else str(p) for p in err.get("loc", ())]
         name = ".".join(str(p) for p in (loc[1:] if loc and loc[0] in LOCATIONS else loc))
         msg = str(err.get("msg", "invalid value")).removeprefix("Value error, ")
-        errors.append(FieldError(field=name or (loc[0] if loc else "request"), loc=loc, msg=msg,
-                                 type=str(err.get("type", "value_error"))))
+        errors.append(
+            FieldError(
+                field=name or (loc[0] if loc else "request"), loc=loc, msg=msg, type=str(err.get("type", "value_error"))
+            )
+        )
     return errors
 
 

@@ -9,16 +9,14 @@ multipart body) are at the end, so the route modules hold only routing.
 from __future__ import annotations
 
 import copy
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from typing import Any, Literal
 
 from pydantic import BaseModel, Field
 
 from selfsample.params import JobParams
-
-from worker.records import JobRecord, JobState
-
 from service.uploads import FILE_FIELD, FORMAT_FIELD
+from worker.records import JobRecord, JobState
 
 
 class Progress(BaseModel):
@@ -26,8 +24,9 @@ class Progress(BaseModel):
     iteration: int = 0
     max_iterations: int = 0
     fraction: float | None = Field(
-        None, description="share of training done, 0..1: the larger of elapsed / time_budget and "
-        "iteration / max_iterations (training ends at whichever limit comes first)"
+        None,
+        description="share of training done, 0..1: the larger of elapsed / time_budget and "
+        "iteration / max_iterations (training ends at whichever limit comes first)",
     )
     loss: float | None = None
     novelty: float | None = None
@@ -117,7 +116,9 @@ class JobView(BaseModel):
     attempts: int = Field(0, description="times a worker started this job")
     resumed_from: int | None = None
     log: list[LogEntry] = Field(default_factory=list)
-    webhook: WebhookStatus | None = Field(None, description="the completion webhook to callback_url, once the job ended")
+    webhook: WebhookStatus | None = Field(
+        None, description="the completion webhook to callback_url, once the job ended"
+    )
     links: JobLinks
 
 
@@ -152,7 +153,7 @@ class Ready(BaseModel):
 
 
 def _time(ts: float | None) -> datetime | None:
-    return None if ts is None else datetime.fromtimestamp(ts, tz=timezone.utc)
+    return None if ts is None else datetime.fromtimestamp(ts, tz=UTC)
 
 
 def job_links(job_id: str) -> JobLinks:
@@ -175,8 +176,11 @@ def job_view(record: JobRecord) -> JobView:
     result = None
     if record.result:
         result = ResultSummary(
-            **{k: v for k, v in record.result.items()
-               if k in ResultSummary.model_fields and k not in ("files", "sha256")},
+            **{
+                k: v
+                for k, v in record.result.items()
+                if k in ResultSummary.model_fields and k not in ("files", "sha256")
+            },
             files={name: f.get("bytes", 0) for name, f in record.result.get("files", {}).items()},
             sha256={name: f["sha256"] for name, f in record.result.get("files", {}).items() if f.get("sha256")},
         )
@@ -274,8 +278,16 @@ def upload_body() -> dict[str, Any]:
     derive it): the scan in ``file``, an optional ``format``, and every job parameter."""
     params = inline_refs(JobParams.model_json_schema())
     properties = {
-        FILE_FIELD: {"type": "string", "format": "binary", "description": "the scan: .ply, or .xyz/.txt/.pts/.csv text"},
-        FORMAT_FIELD: {"type": "string", "enum": ["ply", "xyz"], "description": "overrides the format the file name implies"},
+        FILE_FIELD: {
+            "type": "string",
+            "format": "binary",
+            "description": "the scan: .ply, or .xyz/.txt/.pts/.csv text",
+        },
+        FORMAT_FIELD: {
+            "type": "string",
+            "enum": ["ply", "xyz"],
+            "description": "overrides the format the file name implies",
+        },
         **params["properties"],
     }
     return {

@@ -32,10 +32,10 @@ def add_submit_parser(subparsers: Any) -> None:
         description="Upload a scan as a consolidation job; with --wait or -o, follow it and download the result.",
     )
     p.add_argument("scan", type=Path, help="the scan: .ply, or .xyz/.txt/.pts/.csv text")
-    p.add_argument("--server", default=os.environ.get("SELFSAMPLE_SERVER"),
-                   help="base URL of the server (env SELFSAMPLE_SERVER)")
-    p.add_argument("--api-key", default=os.environ.get("SELFSAMPLE_API_KEY"),
-                   help="API key (env SELFSAMPLE_API_KEY)")
+    p.add_argument(
+        "--server", default=os.environ.get("SELFSAMPLE_SERVER"), help="base URL of the server (env SELFSAMPLE_SERVER)"
+    )
+    p.add_argument("--api-key", default=os.environ.get("SELFSAMPLE_API_KEY"), help="API key (env SELFSAMPLE_API_KEY)")
     p.add_argument("--wait", action="store_true", help="wait until the job has finished")
     p.add_argument("-o", "--output", type=Path, help="write the result here (implies --wait)")
     p.add_argument("--format", choices=["ply", "xyz"], help="result format (default: from -o's extension)")
@@ -59,10 +59,9 @@ def run_submit(args: argparse.Namespace) -> int:
 
     try:
         if args.output:
-            check_writable(args.output)   # before the upload: the result must have somewhere to go
+            check_writable(args.output)  # before the upload: the result must have somewhere to go
         with SelfsampleClient(args.server, args.api_key, retries=args.retries) as client:
-            job = client.submit(args.scan, params, idempotency_key=args.idempotency_key,
-                                scan_format=args.scan_format)
+            job = client.submit(args.scan, params, idempotency_key=args.idempotency_key, scan_format=args.scan_format)
             print(job["id"])
             if not (args.wait or args.output):
                 return EXIT_OK
@@ -122,9 +121,9 @@ class _ProgressBar:
     def __init__(self, disabled: bool, file: Any = None) -> None:
         self.disabled = disabled
         self.file = file
-        self.bar = None
+        self.bar: Any = None  # a tqdm bar once the first update arrives
 
-    def __enter__(self) -> "_ProgressBar":
+    def __enter__(self) -> _ProgressBar:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -138,8 +137,12 @@ class _ProgressBar:
 
         progress = job.get("progress") or {}
         if self.bar is None:
-            self.bar = tqdm(total=self.STEPS, file=self.file or sys.stderr, dynamic_ncols=True,
-                            bar_format="{l_bar}{bar}| [{elapsed}{postfix}]")
+            self.bar = tqdm(
+                total=self.STEPS,
+                file=self.file or sys.stderr,
+                dynamic_ncols=True,
+                bar_format="{l_bar}{bar}| [{elapsed}{postfix}]",
+            )
         fraction = 1.0 if job["state"] == "succeeded" else (progress.get("fraction") or 0.0)
         self.bar.n = round(min(max(fraction, 0.0), 1.0) * self.STEPS)
         post: dict[str, Any] = {"state": job["state"]}

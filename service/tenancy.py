@@ -16,14 +16,13 @@ a bare 404.
 
 from __future__ import annotations
 
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 
 from fastapi import HTTPException, Request
 
-from worker.retention import Tombstone, read_tombstone
-
 from service.auth import Caller, CallerDep
 from service.context import ServicesDep
+from worker.retention import Tombstone, read_tombstone
 
 
 def no_such_job(job_id: str) -> HTTPException:
@@ -59,7 +58,7 @@ def job_access(request: Request, caller: CallerDep, svc: ServicesDep) -> None:
 
 def expired_reason(t: Tombstone) -> str:
     def day(ts: float) -> str:
-        return datetime.fromtimestamp(ts, tz=timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+        return datetime.fromtimestamp(ts, tz=UTC).strftime("%Y-%m-%d %H:%M UTC")
 
     return (
         f"job {t.id!r} expired: it finished ({t.state}) on {day(t.finished_at)}, and its record and "

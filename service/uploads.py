@@ -19,9 +19,10 @@ import os
 import re
 import tempfile
 import time
+from collections.abc import AsyncIterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, AsyncIterator
+from typing import Any
 
 import anyio
 from fastapi import HTTPException, Request
@@ -30,7 +31,6 @@ from python_multipart.multipart import MultipartParser, parse_options_header
 
 from selfsample.io import PointCloud, ScanError, read_scan, scan_format
 from selfsample.params import JobParams
-
 from worker import webhooks
 from worker.settings import Settings
 from worker.storage import DISK_FULL_ERRNOS
@@ -286,8 +286,10 @@ def _write_failed(exc: OSError) -> Exception:
     """A full staging disk is the server's state, not the client's fault: 507, and say so."""
     if exc.errno in DISK_FULL_ERRNOS:
         return UploadRejected(
-            507, "the server's disk is full, so it cannot receive this upload; nothing was queued, "
-            "try again later", "disk_full")
+            507,
+            "the server's disk is full, so it cannot receive this upload; nothing was queued, try again later",
+            "disk_full",
+        )
     return exc
 
 

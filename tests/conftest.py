@@ -17,7 +17,7 @@ import os
 
 # Before anything imports torch: see selfsample/__init__.py.
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
-from typing import Iterator
+from collections.abc import Iterator
 
 import pytest
 

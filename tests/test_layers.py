@@ -17,9 +17,14 @@ PACKAGES = ("selfsample", "worker", "service", "benchmarks")
 
 
 def lint_imports(root: Path) -> subprocess.CompletedProcess:
-    return subprocess.run([str(Path(sys.executable).parent / "lint-imports"), "--no-cache", "--no-logo"],
-                          cwd=root, env={"PYTHONPATH": str(root), "PATH": "/usr/bin:/bin"},
-                          capture_output=True, text=True, timeout=60)
+    return subprocess.run(
+        [str(Path(sys.executable).parent / "lint-imports"), "--no-cache", "--no-logo"],
+        cwd=root,
+        env={"PYTHONPATH": str(root), "PATH": "/usr/bin:/bin"},
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
 
 
 def _copy_of_the_repo(dest: Path) -> Path:
@@ -37,7 +42,7 @@ def test_the_repository_keeps_every_import_contract():
 
 def test_an_engine_module_importing_the_service_breaks_the_layers_contract(tmp_path):
     root = _copy_of_the_repo(tmp_path)
-    with open(root / "selfsample" / "options.py", "a") as f:      # a back-edge, hidden in a function
+    with open(root / "selfsample" / "options.py", "a") as f:  # a back-edge, hidden in a function
         f.write("\n\ndef _reach_up():\n    from service.client import SelfsampleClient\n")
     r = lint_imports(root)
     assert r.returncode == 1, r.stdout + r.stderr

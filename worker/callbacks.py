@@ -44,9 +44,7 @@ def record_worker_loss(conn: Redis, job: Job, reason: str) -> None:
         )
     else:
         error = f"{reason}{where}, and the job was already retried {settings.max_retries} times"
-        records.transition(
-            job.id, JobState.failed, allowed_from=ACTIVE_STATES, message=error, error=error
-        )
+        records.transition(job.id, JobState.failed, allowed_from=ACTIVE_STATES, message=error, error=error)
         webhooks.notify(records, job.id, settings)
     log.warning("job %s: %s", job.id, reason)
 

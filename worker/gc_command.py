@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import argparse
 import sys
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from typing import Any
 
 from pydantic import ValidationError
@@ -35,7 +35,7 @@ def _when(text: str) -> float:
     except ValueError:
         raise argparse.ArgumentTypeError(f"not a time: {text!r} (Unix seconds or ISO 8601)") from None
     if moment.tzinfo is None:
-        moment = moment.replace(tzinfo=timezone.utc)
+        moment = moment.replace(tzinfo=UTC)
     return moment.timestamp()
 
 
@@ -49,8 +49,13 @@ def add_gc_parser(subparsers: Any) -> None:
         "answer 410 for 30 days. The workers run the same sweep every SELFSAMPLE_GC_INTERVAL seconds.",
     )
     p.add_argument("--dry-run", action="store_true", help="list the jobs that would be removed; remove nothing")
-    p.add_argument("--now", type=_when, default=None, metavar="WHEN",
-                   help="sweep as if it were WHEN (Unix seconds or ISO 8601), e.g. to see what goes next week")
+    p.add_argument(
+        "--now",
+        type=_when,
+        default=None,
+        metavar="WHEN",
+        help="sweep as if it were WHEN (Unix seconds or ISO 8601), e.g. to see what goes next week",
+    )
     p.set_defaults(func=run_gc)
 
 
@@ -62,30 +67,35 @@ def run_gc(args: argparse.Namespace) -> int:
         print(f"selfsample gc: invalid settings: {reasons}", file=sys.stderr)
         return 2
     if not settings.redis_url:
-        print("selfsample gc: SELFSAMPLE_REDIS_URL is not set (under `selfsample serve` its workers sweep)",
-              file=sys.stderr)
+        print(
+            "selfsample gc: SELFSAMPLE_REDIS_URL is not set (under `selfsample serve` its workers sweep)",
+            file=sys.stderr,
+        )
         return 2
     if settings.retention_days <= 0:
         print("selfsample gc: retention is off (SELFSAMPLE_RETENTION_DAYS=0); nothing removed", file=sys.stderr)
         return 0
     try:
         records = JobRecords(Redis.from_url(settings.redis_url, socket_timeout=30), settings.redis_prefix)
-        report = sweep(records, open_storage(settings.storage_url), settings.retention_days,
-                       now=args.now, dry_run=args.dry_run)
+        report = sweep(
+            records, open_storage(settings.storage_url), settings.retention_days, now=args.now, dry_run=args.dry_run
+        )
     except RedisError as exc:
         print(f"selfsample gc: error: the job database (Redis) failed: {exc}", file=sys.stderr)
         return 1
     except StorageError as exc:
         print(f"selfsample gc: error: the storage cannot be opened: {exc}", file=sys.stderr)
         return 1
-    cutoff = datetime.fromtimestamp(report.cutoff, tz=timezone.utc).strftime("%Y-%m-%d %H:%M:%S UTC")
+    cutoff = datetime.fromtimestamp(report.cutoff, tz=UTC).strftime("%Y-%m-%d %H:%M:%S UTC")
     for job_id in report.expired:
         print(job_id)
     for job_id, problem in report.failed.items():
         print(f"selfsample gc: kept job {job_id}: {problem}", file=sys.stderr)
     verb = "would remove" if args.dry_run else "removed"
-    print(f"selfsample gc: {verb} {len(report.expired)} job(s) that finished before {cutoff} "
-          f"(retention {settings.retention_days:g} days)"
-          + (f"; {len(report.failed)} kept, their files could not be removed" if report.failed else ""),
-          file=sys.stderr)
+    print(
+        f"selfsample gc: {verb} {len(report.expired)} job(s) that finished before {cutoff} "
+        f"(retention {settings.retention_days:g} days)"
+        + (f"; {len(report.failed)} kept, their files could not be removed" if report.failed else ""),
+        file=sys.stderr,
+    )
     return 1 if report.failed else 0

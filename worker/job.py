@@ -32,7 +32,7 @@ from redis.exceptions import RedisError
 from selfsample.events import JobCanceled
 from selfsample.io import PointCloud, ScanError, read_scan, write_scan
 from selfsample.params import JobParams
-
+from worker import webhooks
 from worker.keys import (
     CHECKPOINT,
     CURVE,
@@ -48,12 +48,12 @@ from worker.progress import JobReporter, progress_dict
 from worker.records import ACTIVE_STATES, JobRecord, JobRecords, JobState
 from worker.settings import Settings, get_settings
 from worker.storage import Storage, StorageFull, file_sha256, open_storage
-from worker import webhooks
 
 log = logging.getLogger(__name__)
 
 FINISH_RETRY_DELAYS = (1, 2, 4, 8, 15, 30, 60)
 """Seconds between tries to record a job's outcome while Redis is unreachable (~2 min)."""
+
 
 def run_job(job_id: str) -> dict[str, Any]:
     """Entry point RQ calls (by name, ``worker.job.run_job``)."""
@@ -197,8 +197,11 @@ class JobRun:
         stored = {}
         for name, path in files.items():
             self.storage.put_file(job_key(self.job_id, name), path)
-            stored[name] = {"key": job_key(self.job_id, name), "bytes": path.stat().st_size,
-                            "sha256": file_sha256(path)}
+            stored[name] = {
+                "key": job_key(self.job_id, name),
+                "bytes": path.stat().st_size,
+                "sha256": file_sha256(path),
+            }
         stop_reason = getattr(result.stop_reason, "value", result.stop_reason)
         return {
             "points": int(result.points.shape[0]),

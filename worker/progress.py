@@ -14,13 +14,12 @@ from __future__ import annotations
 import logging
 import math
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 from redis.exceptions import RedisError
 
 from selfsample.events import ProgressEvent, Stage, training_progress
-
 from worker.records import ACTIVE_STATES, JobRecords, JobState
 from worker.settings import Settings
 from worker.storage import Storage
@@ -79,8 +78,12 @@ class JobReporter:
             if state is not None and state != self.state:
                 # Throttling must not swallow a stage's last word: a short
                 # training run could otherwise leave no progress record at all.
-                if previous is not None and previous is not self._written and self.state is not None \
-                        and STAGE_STATES.get(previous.stage) == self.state:
+                if (
+                    previous is not None
+                    and previous is not self._written
+                    and self.state is not None
+                    and STAGE_STATES.get(previous.stage) == self.state
+                ):
                     self._write(previous, now)
                 self._enter(state, event)
             elif event.stage == Stage.done or now - self._last_write >= self.settings.progress_interval:
@@ -157,11 +160,7 @@ def progress_dict(event: ProgressEvent) -> dict:
     :func:`selfsample.events.training_progress`); an event without one gets
     it computed from its fields here, so every record has the same rule.
     """
-    data = {
-        k: (None if isinstance(v, float) and not math.isfinite(v) else v)
-        for k, v in event.to_dict().items()
-    }
+    data = {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in event.to_dict().items()}
     if data.get("fraction") is None:
-        data["fraction"], _ = training_progress(event.iteration, event.max_iterations, event.elapsed,
-                                                event.time_budget)
+        data["fraction"], _ = training_progress(event.iteration, event.max_iterations, event.elapsed, event.time_budget)
     return data

@@ -21,8 +21,9 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Iterable
 from enum import Enum
-from typing import Any, Iterable
+from typing import Any
 
 from pydantic import BaseModel, Field
 from redis import Redis
@@ -306,9 +307,7 @@ class JobRecords:
                     if record.state not in allowed:
                         return None
                     now = time.time()
-                    log = (record.log + [{"at": now, "state": to.value, "message": message}])[
-                        -MAX_LOG_ENTRIES:
-                    ]
+                    log = (record.log + [{"at": now, "state": to.value, "message": message}])[-MAX_LOG_ENTRIES:]
                     updates = {"state": to.value, "updated_at": now, "log": log, **fields}
                     if to.terminal and "finished_at" not in fields:
                         updates["finished_at"] = now

@@ -27,6 +27,7 @@ import json
 import logging
 import time
 from dataclasses import asdict, dataclass, field
+
 from redis import Redis
 
 from worker import queue as jobqueue
@@ -136,9 +137,7 @@ def _finished_before(records: JobRecords, ids: list, cutoff: float) -> list[JobR
     return due
 
 
-def _expire(
-    records: JobRecords, storage: Storage, record: JobRecord, now: float, retention_days: float
-) -> str | None:
+def _expire(records: JobRecords, storage: Storage, record: JobRecord, now: float, retention_days: float) -> str | None:
     """Remove one job; returns why it could not be, or None once it is gone."""
     try:
         storage.delete_prefix(job_prefix(record.id))

@@ -86,7 +86,10 @@ class Worker(SpawnWorker):
         if report is not None and (report.expired or report.failed):
             self.log.info(
                 "Worker %s: retention removed %d finished job(s), kept %d it could not remove%s",
-                self.name, len(report.expired), len(report.failed), "; more are due" if report.more else "",
+                self.name,
+                len(report.expired),
+                len(report.failed),
+                "; more are due" if report.more else "",
             )
 
     def get_heartbeat_ttl(self, job: Job, working_time: float = 0.0) -> int:

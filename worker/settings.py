@@ -19,9 +19,7 @@ from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 class Settings(BaseSettings):
     """Service configuration; every field is ``SELFSAMPLE_<NAME>`` in the environment."""
 
-    model_config = SettingsConfigDict(
-        env_prefix="SELFSAMPLE_", env_file=".env", extra="ignore", frozen=True
-    )
+    model_config = SettingsConfigDict(env_prefix="SELFSAMPLE_", env_file=".env", extra="ignore", frozen=True)
 
     redis_url: str | None = Field(
         None,
@@ -31,12 +29,8 @@ class Settings(BaseSettings):
     storage_url: str = Field(
         "./data/jobs", description="where job files live: a path, file:///path or s3://bucket/prefix"
     )
-    work_dir: Path = Field(
-        Path("./data/work"), description="local scratch space of a worker (inputs, checkpoints)"
-    )
-    data_dir: Path = Field(
-        Path("./data"), description="where `serve` keeps the embedded Redis's files"
-    )
+    work_dir: Path = Field(Path("./data/work"), description="local scratch space of a worker (inputs, checkpoints)")
+    data_dir: Path = Field(Path("./data"), description="where `serve` keeps the embedded Redis's files")
     api_keys: Annotated[list[str], NoDecode] = Field(
         default_factory=list, description="accepted X-API-Key values, comma separated"
     )
@@ -45,9 +39,7 @@ class Settings(BaseSettings):
         description="operator X-API-Key values, comma separated: valid keys that see and manage "
         "every key's jobs (the others see only their own)",
     )
-    allow_anonymous: bool = Field(
-        False, description="run the API without keys (single-machine use only)"
-    )
+    allow_anonymous: bool = Field(False, description="run the API without keys (single-machine use only)")
     max_upload_bytes: int = Field(512 * 1024 * 1024, ge=1, description="largest accepted upload")
     max_points: int = Field(10_000_000, ge=2, description="most points accepted in an input scan")
     max_output_points: int = Field(20_000_000, ge=1, description="most points a job may ask for")
@@ -59,40 +51,24 @@ class Settings(BaseSettings):
         description="browser origins allowed to call the API from other sites, comma separated "
         "(empty: none; the dashboard is same-origin and needs none)",
     )
-    job_timeout: int = Field(
-        12 * 3600, ge=1, description="seconds a job may run before RQ kills it (not RQ's 180 s)"
-    )
+    job_timeout: int = Field(12 * 3600, ge=1, description="seconds a job may run before RQ kills it (not RQ's 180 s)")
     queue_name: str = Field("selfsample", description="the RQ queue jobs go to")
     device: Literal["auto", "cpu", "cuda"] = Field(
         "auto", description="device a worker trains on when a job says `auto`"
     )
-    checkpoint_interval: int = Field(
-        200, ge=1, description="iterations between engine checkpoints"
-    )
+    checkpoint_interval: int = Field(200, ge=1, description="iterations between engine checkpoints")
     checkpoint_sync_seconds: float = Field(
         20.0, ge=0, description="least seconds between two checkpoint uploads to storage"
     )
-    progress_interval: float = Field(
-        0.25, ge=0, description="least seconds between two progress writes to Redis"
-    )
-    cancel_poll_seconds: float = Field(
-        0.5, ge=0, description="least seconds between two reads of a job's cancel flag"
-    )
-    job_monitoring_interval: int = Field(
-        10, ge=1, description="seconds between a worker's heartbeats while a job runs"
-    )
+    progress_interval: float = Field(0.25, ge=0, description="least seconds between two progress writes to Redis")
+    cancel_poll_seconds: float = Field(0.5, ge=0, description="least seconds between two reads of a job's cancel flag")
+    job_monitoring_interval: int = Field(10, ge=1, description="seconds between a worker's heartbeats while a job runs")
     abandoned_grace: int = Field(
         30, ge=1, description="seconds past a missed heartbeat before a job counts as abandoned"
     )
-    maintenance_interval: int = Field(
-        30, ge=1, description="seconds between a worker's sweeps for abandoned jobs"
-    )
-    max_retries: int = Field(
-        3, ge=0, description="times a job whose worker died is re-queued"
-    )
-    idempotency_ttl: int = Field(
-        24 * 3600, ge=1, description="seconds an Idempotency-Key maps to its job"
-    )
+    maintenance_interval: int = Field(30, ge=1, description="seconds between a worker's sweeps for abandoned jobs")
+    max_retries: int = Field(3, ge=0, description="times a job whose worker died is re-queued")
+    idempotency_ttl: int = Field(24 * 3600, ge=1, description="seconds an Idempotency-Key maps to its job")
     webhook_allowed_hosts: Annotated[list[str], NoDecode] = Field(
         default_factory=list,
         description="hosts a job's callback_url may name, comma separated: `station.lab`, "
@@ -110,13 +86,12 @@ class Settings(BaseSettings):
     )
 
     retention_days: float = Field(
-        7.0, ge=0, allow_inf_nan=False,
-        description="days a finished job (its record and files) is kept after it finished; "
-        "0: kept until deleted",
+        7.0,
+        ge=0,
+        allow_inf_nan=False,
+        description="days a finished job (its record and files) is kept after it finished; 0: kept until deleted",
     )
-    gc_interval: int = Field(
-        3600, ge=1, description="seconds between two retention sweeps by the workers"
-    )
+    gc_interval: int = Field(3600, ge=1, description="seconds between two retention sweeps by the workers")
 
     @field_validator("api_keys", "admin_keys", "cors_origins", "webhook_allowed_hosts", mode="before")
     @classmethod
@@ -126,13 +101,15 @@ class Settings(BaseSettings):
         return value
 
     @model_validator(mode="after")
-    def _webhooks_need_a_secret(self) -> "Settings":
+    def _webhooks_need_a_secret(self) -> Settings:
         """Refuse at start-up, in every process, to send webhooks nobody can verify."""
         if self.webhook_allowed_hosts:
             secret = self.webhook_secret.get_secret_value() if self.webhook_secret else ""
             if len(secret) < 16:
-                raise ValueError("SELFSAMPLE_WEBHOOK_ALLOWED_HOSTS is set, so SELFSAMPLE_WEBHOOK_SECRET "
-                                 "must be set too, to at least 16 characters")
+                raise ValueError(
+                    "SELFSAMPLE_WEBHOOK_ALLOWED_HOSTS is set, so SELFSAMPLE_WEBHOOK_SECRET "
+                    "must be set too, to at least 16 characters"
+                )
         return self
 
     @property

@@ -57,10 +57,8 @@ class Storage(Protocol):
     def size(self, key: str) -> int:
         """Size of ``key`` in bytes."""
 
-
     def delete_prefix(self, prefix: str) -> None:
         """Remove every key under ``prefix`` (a no-op when there are none)."""
-
 
 
 def clean_key(key: str) -> str:

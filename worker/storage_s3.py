@@ -175,12 +175,8 @@ def _make_client(endpoint_url: str | None) -> Any:
         import boto3
         from botocore.config import Config
     except ImportError as exc:  # the extra is optional: say how to get it
-        raise S3StorageError(
-            "s3:// storage needs boto3: pip install 'selfsample[s3]'"
-        ) from exc
-    custom_endpoint = (
-        endpoint_url or os.environ.get("AWS_ENDPOINT_URL_S3") or os.environ.get("AWS_ENDPOINT_URL")
-    )
+        raise S3StorageError("s3:// storage needs boto3: pip install 'selfsample[s3]'") from exc
+    custom_endpoint = endpoint_url or os.environ.get("AWS_ENDPOINT_URL_S3") or os.environ.get("AWS_ENDPOINT_URL")
     # Retries are left to boto3's own AWS_RETRY_MODE / AWS_MAX_ATTEMPTS.
     config = Config(s3={"addressing_style": "path"}) if custom_endpoint else None
     return boto3.client("s3", endpoint_url=endpoint_url, config=config)

@@ -25,7 +25,6 @@ from typing import Any
 from redis import Redis
 
 from selfsample.params import JobParams
-
 from worker import queue as jobqueue
 from worker.idempotency import IdempotencyKeys
 from worker.keys import input_name, job_key, job_prefix
@@ -107,9 +106,19 @@ def submit(
     try:
         slots = _admit(records, settings, owner, job_id)
         try:
-            record = create_job(conn, records, storage, settings, job_id=job_id, input_path=input_path,
-                                fmt=fmt, params=params, input_info=input_info, fingerprint=fingerprint,
-                                owner=owner)
+            record = create_job(
+                conn,
+                records,
+                storage,
+                settings,
+                job_id=job_id,
+                input_path=input_path,
+                fmt=fmt,
+                params=params,
+                input_info=input_info,
+                fingerprint=fingerprint,
+                owner=owner,
+            )
         except BaseException:
             slots.release(owner, job_id)
             raise

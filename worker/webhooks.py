@@ -50,8 +50,9 @@ import logging
 import threading
 import time
 import uuid
-from datetime import datetime, timezone
-from typing import Any, Iterable
+from collections.abc import Iterable
+from datetime import UTC, datetime
+from typing import Any
 from urllib.parse import urlsplit
 
 import httpx
@@ -111,15 +112,19 @@ def refusal(url: str, settings: Settings) -> str | None:
     """Why this server will not call ``url`` back (None: it will). The API refuses such a
     submission with this reason; the sender checks again, as settings can change."""
     if not settings.webhook_allowed_hosts:
-        return ("this server sends no webhooks (its SELFSAMPLE_WEBHOOK_ALLOWED_HOSTS is empty); "
-                "submit without callback_url, or ask the operator to allow your host")
+        return (
+            "this server sends no webhooks (its SELFSAMPLE_WEBHOOK_ALLOWED_HOSTS is empty); "
+            "submit without callback_url, or ask the operator to allow your host"
+        )
     parts = urlsplit(url)
     if parts.scheme.lower() not in ("http", "https"):
         return "callback_url must be an http:// or https:// URL"
     host = parts.hostname or ""
     if not host_allowed(host, settings.webhook_allowed_hosts):
-        return (f"host {host!r} is not one this server may call back "
-                "(ask the operator to add it to SELFSAMPLE_WEBHOOK_ALLOWED_HOSTS)")
+        return (
+            f"host {host!r} is not one this server may call back "
+            "(ask the operator to add it to SELFSAMPLE_WEBHOOK_ALLOWED_HOSTS)"
+        )
     return None
 
 
@@ -146,7 +151,7 @@ def payload(record: JobRecord, delivery_id: str) -> dict[str, Any]:
         "job_id": record.id,
         "state": record.state.value,
         "label": record.label,
-        "finished_at": datetime.fromtimestamp(finished, tz=timezone.utc).isoformat() if finished else None,
+        "finished_at": datetime.fromtimestamp(finished, tz=UTC).isoformat() if finished else None,
         "job_url": base,
         "result_url": f"{base}/result?format=ply" if record.state == JobState.succeeded else None,
         "summary": summary,
@@ -164,9 +169,7 @@ _pending_lock = threading.Lock()
 def notify(records: JobRecords, job_id: str, settings: Settings) -> threading.Thread:
     """Deliver the job's notice in a background thread, if it has a callback_url and
     nobody has claimed its delivery yet. Call it after every terminal transition."""
-    thread = threading.Thread(
-        target=_deliver_logged, args=(records, job_id, settings), name=f"webhook-{job_id}"
-    )
+    thread = threading.Thread(target=_deliver_logged, args=(records, job_id, settings), name=f"webhook-{job_id}")
     with _pending_lock:
         _pending[:] = [t for t in _pending if t.is_alive()]
         _pending.append(thread)

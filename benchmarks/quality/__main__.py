@@ -16,7 +16,7 @@ from pathlib import Path
 
 from .cases import CASE_NAMES, CASE_POINTS, data_dir
 from .methods import METHODS, RunSettings
-from .report import kind_table, KIND_ORDER, write_report
+from .report import KIND_ORDER, kind_table, write_report
 from .runner import load_results, log, run_all
 
 PUBLISH_DIR = Path(__file__).resolve().parent
@@ -41,8 +41,9 @@ def _param(text: str) -> tuple[str, object]:
 
 
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m benchmarks.quality", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        prog="python -m benchmarks.quality", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     p.add_argument("--out", type=Path, default=Path("bench-out/quality"), help="results, outputs, cases, report")
     p.add_argument("--budget", type=float, default=120.0, help="engine training seconds per case (default 120)")
     p.add_argument("--cases", default=",".join(CASE_NAMES), help=f"comma list of {', '.join(CASE_NAMES)}")
@@ -52,8 +53,14 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--real-max-points", type=int, default=CASE_POINTS, help="thin real scans to this many points")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
-    p.add_argument("--param", type=_param, action="append", default=[], metavar="KEY=VALUE",
-                   help="extra JobParams field for the engine runs, e.g. --param lr=1e-3 (repeatable)")
+    p.add_argument(
+        "--param",
+        type=_param,
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="extra JobParams field for the engine runs, e.g. --param lr=1e-3 (repeatable)",
+    )
     p.add_argument("--fresh", action="store_true", help="forget earlier rows in <out>/results.json")
     p.add_argument("--report-only", action="store_true", help="rebuild the report from saved results")
     p.add_argument("--publish", action="store_true", help="also write benchmarks/quality/REPORT.md and figures/")
@@ -73,21 +80,27 @@ def main(argv: list[str] | None = None) -> int:
     if args.fresh and (out / "results.json").exists():
         (out / "results.json").unlink()
     start = time.perf_counter()
-    command = "python -m benchmarks.quality " + " ".join(shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:]))
+    command = "python -m benchmarks.quality " + " ".join(
+        shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:])
+    )
     if args.report_only:
         results = load_results(out)
         if not results["runs"]:
             p.error(f"no results in {out}/results.json to report on; run without --report-only first")
     else:
         settings = RunSettings(budget=args.budget, seed=args.seed, device=args.device, overrides=dict(args.param))
-        results = run_all(out, cases, methods, settings, data_dir(args.data), args.real_max_points,
-                          args.points, command)
+        results = run_all(
+            out, cases, methods, settings, data_dir(args.data), args.real_max_points, args.points, command
+        )
     path = write_report(results, out, command, PUBLISH_DIR if args.publish else None)
     for kind in KIND_ORDER:
         table = kind_table({**results, "cases": {c: r for c, r in results["cases"].items() if c in cases}}, kind)
         if table:
             print(f"\n## {kind}\n" + "\n".join(table))
-    log(f"report {path} ({time.perf_counter() - start:.0f}s)" + (f", published to {PUBLISH_DIR}/REPORT.md" if args.publish else ""))
+    log(
+        f"report {path} ({time.perf_counter() - start:.0f}s)"
+        + (f", published to {PUBLISH_DIR}/REPORT.md" if args.publish else "")
+    )
     return 0
 
 

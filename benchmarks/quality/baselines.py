@@ -39,23 +39,23 @@ def cgal_missing() -> str | None:
     return _IMPORT_ERROR
 
 
-def to_point_set(points: np.ndarray) -> "Point_set_3":
+def to_point_set(points: np.ndarray) -> Point_set_3:
     ps = Point_set_3()
     ps.insert_range(np.ascontiguousarray(points, dtype=np.float64).ravel())
     return ps
 
 
-def from_point_set(ps: "Point_set_3") -> np.ndarray:
+def from_point_set(ps: Point_set_3) -> np.ndarray:
     """The live (not removed) points as an (N, 3) array."""
     ps.collect_garbage()
     return np.array([(p.x(), p.y(), p.z()) for p in ps.points()], dtype=np.float64).reshape(-1, 3)
 
 
-def average_spacing(ps: "Point_set_3", k: int = 6) -> float:
+def average_spacing(ps: Point_set_3, k: int = 6) -> float:
     return float(psp.compute_average_spacing(ps, k))
 
 
-def remove_outliers(ps: "Point_set_3", k: int = K) -> None:
+def remove_outliers(ps: Point_set_3, k: int = K) -> None:
     """CGAL's example rule: drop points whose mean distance to their k
     neighbours exceeds twice the average of that same mean over the cloud
     (no outlier share is assumed)."""
@@ -64,7 +64,7 @@ def remove_outliers(ps: "Point_set_3", k: int = K) -> None:
     ps.collect_garbage()
 
 
-def estimate_oriented_normals(ps: "Point_set_3", k: int = K) -> None:
+def estimate_oriented_normals(ps: Point_set_3, k: int = K) -> None:
     """Jet normals, oriented by a minimum spanning tree (EAR and bilateral need them)."""
     if not ps.has_normal_map():
         ps.add_normal_map()
@@ -73,7 +73,7 @@ def estimate_oriented_normals(ps: "Point_set_3", k: int = K) -> None:
     ps.collect_garbage()
 
 
-def prepared(points: np.ndarray, *, outliers: bool, normals: bool) -> "Point_set_3":
+def prepared(points: np.ndarray, *, outliers: bool, normals: bool) -> Point_set_3:
     ps = to_point_set(points)
     if outliers:
         remove_outliers(ps)
@@ -97,8 +97,9 @@ def wlop(points: np.ndarray, *, outliers: bool, radius_spacings: float = 4.0) ->
     return from_point_set(out)
 
 
-def bilateral(points: np.ndarray, *, outliers: bool, iterations: int = 3, k: int = 60,
-              sharpness_angle: float = 25.0) -> np.ndarray:
+def bilateral(
+    points: np.ndarray, *, outliers: bool, iterations: int = 3, k: int = 60, sharpness_angle: float = 25.0
+) -> np.ndarray:
     """Edge-aware bilateral projection, repeated as in CGAL's example."""
     ps = prepared(points, outliers=outliers, normals=True)
     for _ in range(iterations):
@@ -113,8 +114,15 @@ def jet(points: np.ndarray, *, outliers: bool, k: int = K) -> np.ndarray:
     return from_point_set(ps)
 
 
-def ear(points: np.ndarray, total: int, *, outliers: bool, sharpness_angle: float = 25.0,
-        edge_sensitivity: float = 0.0, bilateral_iterations: int = 3) -> np.ndarray:
+def ear(
+    points: np.ndarray,
+    total: int,
+    *,
+    outliers: bool,
+    sharpness_angle: float = 25.0,
+    edge_sensitivity: float = 0.0,
+    bilateral_iterations: int = 3,
+) -> np.ndarray:
     """EAR as published (Huang et al. 2013): edge-aware bilateral resampling,
     which pulls points off the edges, then edge-aware upsampling, which fills
     them back in, to ``total`` points in all.

@@ -100,9 +100,7 @@ def add_noise(points: np.ndarray, sigma: float, rng: np.random.Generator) -> np.
     return points + rng.normal(0.0, sigma, points.shape)
 
 
-def replace_with_outliers(
-    points: np.ndarray, share: float, rng: np.random.Generator
-) -> tuple[np.ndarray, np.ndarray]:
+def replace_with_outliers(points: np.ndarray, share: float, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """Replace ``share`` of the points by uniform points in the bounding box
     grown by 10%, the classic model of stray scanner returns.
 
@@ -116,9 +114,7 @@ def replace_with_outliers(
     return out, idx
 
 
-def sample_graded(
-    mesh: trimesh.Trimesh, n: int, ratio: float, seed: int, pool_factor: int = 20
-) -> np.ndarray:
+def sample_graded(mesh: trimesh.Trimesh, n: int, ratio: float, seed: int, pool_factor: int = 20) -> np.ndarray:
     """``n`` samples whose density falls linearly by ``ratio`` along the
     mesh's longest axis.
 
@@ -146,8 +142,15 @@ def make_sharp(root: Path, n: int = CASE_POINTS) -> Case:
     pts = add_noise(pts, sigma, rng)
     pts, _ = replace_with_outliers(pts, share, rng)
     return Case(
-        name="sharp", kind="sharp", mode="sharp", points=pts, mesh=mesh, noise_sigma=sigma,
-        has_outliers=True, target_points=2 * n, seed=seed,
+        name="sharp",
+        kind="sharp",
+        mode="sharp",
+        points=pts,
+        mesh=mesh,
+        noise_sigma=sigma,
+        has_outliers=True,
+        target_points=2 * n,
+        seed=seed,
         description=f"fandisk, {n} uniform samples, Gaussian noise sigma={sigma} (of the diagonal), {share:.0%} outliers",
     )
 
@@ -158,8 +161,15 @@ def make_sparse(root: Path, n: int = CASE_POINTS) -> Case:
     mesh = normalised_mesh(root / "spot.obj")
     pts = sample_graded(mesh, n, ratio, seed)
     return Case(
-        name="sparse", kind="sparse", mode="sparse", points=pts, mesh=mesh, noise_sigma=0.0,
-        has_outliers=False, target_points=2 * n, seed=seed,
+        name="sparse",
+        kind="sparse",
+        mode="sparse",
+        points=pts,
+        mesh=mesh,
+        noise_sigma=0.0,
+        has_outliers=False,
+        target_points=2 * n,
+        seed=seed,
         description=f"spot, {n} samples, density falling {ratio:g}x linearly along the longest axis, no noise",
         facts={"density_ratio": ratio},
     )
@@ -172,8 +182,15 @@ def make_denoise(root: Path, percent: float, n: int = CASE_POINTS) -> Case:
     pts, _ = sample_uniform(mesh, n, seed)
     pts = add_noise(pts, sigma, np.random.default_rng(seed))
     return Case(
-        name=f"denoise-{percent:.1f}", kind="denoise", mode="denoise", points=pts, mesh=mesh,
-        noise_sigma=sigma, has_outliers=False, target_points=n, seed=seed,
+        name=f"denoise-{percent:.1f}",
+        kind="denoise",
+        mode="denoise",
+        points=pts,
+        mesh=mesh,
+        noise_sigma=sigma,
+        has_outliers=False,
+        target_points=n,
+        seed=seed,
         description=f"fandisk, {n} uniform samples, Gaussian noise sigma={sigma} (of the diagonal)",
     )
 
@@ -189,9 +206,17 @@ def make_real(root: Path, name: str, max_points: int) -> Case:
         raw = raw[np.random.default_rng(seed).choice(total, size=max_points, replace=False)]
     pts = normalise_points(raw)
     return Case(
-        name=name, kind="real", mode=mode, points=pts, mesh=None, noise_sigma=0.0,
-        has_outliers=False, target_points=2 * len(pts), seed=seed,
-        description=f"{fname}: {total} scanned points" + (f", randomly thinned to {len(pts)}" if total > len(pts) else ""),
+        name=name,
+        kind="real",
+        mode=mode,
+        points=pts,
+        mesh=None,
+        noise_sigma=0.0,
+        has_outliers=False,
+        target_points=2 * len(pts),
+        seed=seed,
+        description=f"{fname}: {total} scanned points"
+        + (f", randomly thinned to {len(pts)}" if total > len(pts) else ""),
     )
 
 

@@ -38,8 +38,11 @@ def describe(p: np.ndarray) -> str:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(prog="python -m benchmarks.quality.cube_curve", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        prog="python -m benchmarks.quality.cube_curve",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     ap.add_argument("mode", choices=["sharp", "denoise"])
     ap.add_argument("--iterations", type=int, default=400)
     ap.add_argument("--points", type=int, default=20000)
@@ -63,9 +66,20 @@ def main() -> None:
     d = MODE_DEFAULTS[Mode(args.mode)]
     labels = label_points(pts, "sharp", d.k) if args.mode == "sharp" else None
     target = args.target or min(4 * args.subset, args.points - args.subset)
-    cfg = TrainConfig(subset_size=args.subset, target_size=target, batch_size=d.batch_size, lr=d.lr,
-                      max_iterations=args.iterations, min_iterations=0, time_budget=1e9, eval_interval=100,
-                      patience=10**6, p_target=d.p_target, p_source=d.p_source, seed=0)
+    cfg = TrainConfig(
+        subset_size=args.subset,
+        target_size=target,
+        batch_size=d.batch_size,
+        lr=d.lr,
+        max_iterations=args.iterations,
+        min_iterations=0,
+        time_budget=1e9,
+        eval_interval=100,
+        patience=10**6,
+        p_target=d.p_target,
+        p_source=d.p_source,
+        seed=0,
+    )
     trainer = Trainer(pts, labels, cfg, torch.device("cpu"))
     print(f"{args.mode}: {args.points} points, noise {args.noise}, subset {args.subset}, target {target}")
     print(f"input           {describe(raw)}", flush=True)
@@ -73,8 +87,9 @@ def main() -> None:
     while trainer.iteration < args.iterations:
         for _ in range(100):
             trainer.step()
-        sources = SubsetSampler(labels, args.subset, d.p_target, d.p_source, np.random.default_rng(1),
-                                n_points=len(pts), target_size=target)
+        sources = SubsetSampler(
+            labels, args.subset, d.p_target, d.p_source, np.random.default_rng(1), n_points=len(pts), target_size=target
+        )
         out = frame.from_unit(synthesise(trainer.ema.module, pts, len(pts), sources, torch.device("cpu")))
         print(f"it {trainer.iteration:5d} {time.monotonic() - start:6.0f}s {describe(out)}", flush=True)
 

@@ -33,6 +33,7 @@ import shlex
 import sys
 import time
 from dataclasses import dataclass
+from datetime import UTC
 from pathlib import Path
 from typing import Any
 
@@ -58,7 +59,7 @@ class Criterion:
     title: str
     references: tuple[str, ...]
     higher_is_better: bool
-    fixed: float | None = None     # a target instead of a baseline (sparse: 2.5x)
+    fixed: float | None = None  # a target instead of a baseline (sparse: 2.5x)
 
 
 CRITERIA: dict[str, tuple[Criterion, ...]] = {
@@ -73,9 +74,7 @@ CRITERIA: dict[str, tuple[Criterion, ...]] = {
         Criterion("coverage_p95", "coverage p95 (holes)", ("input",), False),
         Criterion("dist_mean", "mean distance to the surface", BASELINES, False),
     ),
-    "denoise": (
-        Criterion("dist_mean", "mean distance to the surface", ("bilateral", "jet", "wlop"), False),
-    ),
+    "denoise": (Criterion("dist_mean", "mean distance to the surface", ("bilateral", "jet", "wlop"), False),),
 }
 
 
@@ -107,16 +106,25 @@ def baseline_scores(case: cases_mod.Case, truth, cache: dict[str, Any]) -> dict[
     return rows
 
 
-def run_curve(case: cases_mod.Case, truth, overrides: dict[str, Any], budget: float, marks: list[float],
-              post_passes: list[int], input_iqr: float, device: str) -> list[dict[str, Any]]:
+def run_curve(
+    case: cases_mod.Case,
+    truth,
+    overrides: dict[str, Any],
+    budget: float,
+    marks: list[float],
+    post_passes: list[int],
+    input_iqr: float,
+    device: str,
+) -> list[dict[str, Any]]:
     """Train once on ``case`` and score a snapshot at every mark and at the end."""
     from selfsample.io import PointCloud
     from selfsample.params import JobParams
     from selfsample.pipeline import make_trainer, prepare, synthesise_output
     from selfsample.postfilter import bilateral_filter
 
-    params = JobParams(**{"mode": case.mode, "time_budget": budget, "points": case.target_points,
-                          "device": device, **overrides})
+    params = JobParams(
+        **{"mode": case.mode, "time_budget": budget, "points": case.target_points, "device": device, **overrides}
+    )
     t0 = time.perf_counter()
     prep = prepare(PointCloud(points=case.points.copy(), normals=None), params)
     prep_seconds = time.perf_counter() - t0
@@ -136,35 +144,53 @@ def run_curve(case: cases_mod.Case, truth, overrides: dict[str, Any], budget: fl
         for k in sorted(set(post_passes) | {own_passes}):
             t_post = time.perf_counter()
             pts = raw if k == 0 else bilateral_filter(raw, k)[0]
-            if k == own_passes:         # the pipeline's own output: keep it, and its cost
+            if k == own_passes:  # the pipeline's own output: keep it, and its cost
                 final["points"] = pts
                 final["synth_seconds"] += time.perf_counter() - t_post
             row["series"]["none" if k == 0 else f"bilateral{k}"] = scores(case, truth, pts, input_iqr)
         row["series"]["default"] = row["series"]["none" if own_passes == 0 else f"bilateral{own_passes}"]
         points.append(row)
         main = row["series"]["default"]
-        log(f"  t={elapsed:.0f}s it={tr.iteration} " + " ".join(
-            f"{c.key}={main.get(c.key, float('nan')):.4g}" for c in CRITERIA[case.kind]) +
-            f" (scored in {time.perf_counter() - t:.0f}s)")
+        log(
+            f"  t={elapsed:.0f}s it={tr.iteration} "
+            + " ".join(f"{c.key}={main.get(c.key, float('nan')):.4g}" for c in CRITERIA[case.kind])
+            + f" (scored in {time.perf_counter() - t:.0f}s)"
+        )
 
     outcome = trainer.run(marks=[m for m in marks if m < budget], on_mark=snapshot)
     snapshot(trainer, outcome.seconds)
     points[-1]["stop_reason"] = outcome.stop_reason.value
     points[-1]["prepare_seconds"] = prep_seconds
-    info = {"mode": case.mode, "stop_reason": outcome.stop_reason.value, "iterations": int(outcome.iterations),
-            "train_seconds": float(outcome.seconds), "device": str(prep.device), "overrides": overrides,
-            "subset_size": int(prep.subset_size), "balanced": bool(prep.balanced),
-            "seconds": prep_seconds + float(outcome.seconds) + final["synth_seconds"]}
+    info = {
+        "mode": case.mode,
+        "stop_reason": outcome.stop_reason.value,
+        "iterations": int(outcome.iterations),
+        "train_seconds": float(outcome.seconds),
+        "device": str(prep.device),
+        "overrides": overrides,
+        "subset_size": int(prep.subset_size),
+        "balanced": bool(prep.balanced),
+        "seconds": prep_seconds + float(outcome.seconds) + final["synth_seconds"],
+    }
     return points, final["points"], info
 
 
-def record_row(quality_out: Path, case: cases_mod.Case, truth, output: np.ndarray, info: dict[str, Any],
-               budget: float, wall: float, command: str = "") -> None:
+def record_row(
+    quality_out: Path,
+    case: cases_mod.Case,
+    truth,
+    output: np.ndarray,
+    info: dict[str, Any],
+    budget: float,
+    wall: float,
+    command: str = "",
+) -> None:
     """Store the last snapshot as the ``ours`` row of a ``python -m benchmarks.quality`` results file,
     so the report's tables use this very run instead of training again."""
-    from .runner import case_record, load_results, outputs_dir, save_results
     from dataclasses import asdict
-    from datetime import datetime, timezone
+    from datetime import datetime
+
+    from .runner import case_record, load_results, outputs_dir, save_results
 
     quality_out.mkdir(parents=True, exist_ok=True)
     results = load_results(quality_out)
@@ -178,9 +204,14 @@ def record_row(quality_out: Path, case: cases_mod.Case, truth, output: np.ndarra
     if ev.surface_dist is not None:
         np.save(folder / "ours.dist.npy", ev.surface_dist.astype(np.float32))
     results["runs"].setdefault(case.name, {})["ours"] = {
-        "status": "ok", "seconds": wall, "metrics": ev.measures, "info": info,
-        "when": datetime.now(timezone.utc).isoformat(timespec="seconds"), "env": environment(),
-        "settings": asdict(RunSettings(budget=budget, overrides=info["overrides"]))}
+        "status": "ok",
+        "seconds": wall,
+        "metrics": ev.measures,
+        "info": info,
+        "when": datetime.now(UTC).isoformat(timespec="seconds"),
+        "env": environment(),
+        "settings": asdict(RunSettings(budget=budget, overrides=info["overrides"])),
+    }
     save_results(quality_out, results)
 
 
@@ -211,35 +242,54 @@ def own_series(row: dict[str, Any]) -> str:
 
 
 def markdown(data: dict[str, Any], fig_prefix: str) -> str:
-    lines = ["Made by " + "; ".join(f"`{c}`" for c in data.get("commands", [])) + ".", "",
-             "Each curve is one training run at its budget; the clock stops while a snapshot is scored. "
-             "Every snapshot is scored with no post-filter (`none`) and with K bilateral passes "
-             "(`bilateralK`); `*` marks the variant's own output. Values are listed at each snapshot "
-             "time (value@seconds). The crossing is the first snapshot that beats the reference.", ""]
+    lines = [
+        "Made by " + "; ".join(f"`{c}`" for c in data.get("commands", [])) + ".",
+        "",
+        "Each curve is one training run at its budget; the clock stops while a snapshot is scored. "
+        "Every snapshot is scored with no post-filter (`none`) and with K bilateral passes "
+        "(`bilateralK`); `*` marks the variant's own output. Values are listed at each snapshot "
+        "time (value@seconds). The crossing is the first snapshot that beats the reference.",
+        "",
+    ]
     for case_name, base in data["baselines"].items():
         kind = data["cases"][case_name]["kind"]
         crits = CRITERIA[kind]
-        lines += [f"### `{case_name}` ({data['cases'][case_name]['description']})", "",
-                  f"![curve-{case_name}]({fig_prefix}curve-{case_name}.png)", "",
-                  "References (best classical method): " + "; ".join(
-                      f"{c.key}: {reference_value(c, base)[1]} {fmt(reference_value(c, base)[0])}" for c in crits), "",
-                  "| variant | series | " + " | ".join(c.key for c in crits) + " | crossing |",
-                  "|" + "---|" * (len(crits) + 3)]
+        lines += [
+            f"### `{case_name}` ({data['cases'][case_name]['description']})",
+            "",
+            f"![curve-{case_name}]({fig_prefix}curve-{case_name}.png)",
+            "",
+            "References (best classical method): "
+            + "; ".join(f"{c.key}: {reference_value(c, base)[1]} {fmt(reference_value(c, base)[0])}" for c in crits),
+            "",
+            "| variant | series | " + " | ".join(c.key for c in crits) + " | crossing |",
+            "|" + "---|" * (len(crits) + 3),
+        ]
         for variant, runs in data["runs"].items():
             series = runs.get(case_name, {}).get("points")
             if not series:
                 continue
             own = own_series(series[-1])
             for which in sorted(k for k in series[-1]["series"] if k != "default"):
-                cells = [", ".join(f"{fmt(r['series'].get(which, {}).get(c.key))}@{r['t']:.0f}" for r in series)
-                         for c in crits]
+                cells = [
+                    ", ".join(f"{fmt(r['series'].get(which, {}).get(c.key))}@{r['t']:.0f}" for r in series)
+                    for c in crits
+                ]
                 cross = "; ".join(f"{c.key}: {crossing(series, c, reference_value(c, base)[0], which)}" for c in crits)
-                lines.append(f"| {variant} | {which}{' *' if which == own else ''} | " + " | ".join(cells) + f" | {cross} |")
-        lines += ["", "| variant | overrides | budget s | iterations | stop | load at start |", "|---|---|---|---|---|---|"]
+                lines.append(
+                    f"| {variant} | {which}{' *' if which == own else ''} | " + " | ".join(cells) + f" | {cross} |"
+                )
+        lines += [
+            "",
+            "| variant | overrides | budget s | iterations | stop | load at start |",
+            "|---|---|---|---|---|---|",
+        ]
         for v, r in ((v, r[case_name]) for v, r in data["runs"].items() if case_name in r):
             last = r["points"][-1]
-            lines.append(f"| {v} | {r['overrides'] or '-'} | {fmt(r['budget'])} | {last['iteration']} | "
-                         f"{last.get('stop_reason', '-')} | {r.get('load', '-')} |")
+            lines.append(
+                f"| {v} | {r['overrides'] or '-'} | {fmt(r['budget'])} | {last['iteration']} | "
+                f"{last.get('stop_reason', '-')} | {r.get('load', '-')} |"
+            )
         lines.append("")
     return "\n".join(lines) + "\n"
 
@@ -271,8 +321,14 @@ def figures(data: dict[str, Any], folder: Path) -> None:
                 for which in shown:
                     ts = [r["t"] for r in series]
                     vs = [r["series"].get(which, {}).get(c.key, np.nan) for r in series]
-                    ax.plot(ts, vs, marker="o", lw=2.0 if which == own else 1.0, ls="-" if which == own else ":",
-                            label=f"{variant} {which}" + (" *" if which == own else ""))
+                    ax.plot(
+                        ts,
+                        vs,
+                        marker="o",
+                        lw=2.0 if which == own else 1.0,
+                        ls="-" if which == own else ":",
+                        label=f"{variant} {which}" + (" *" if which == own else ""),
+                    )
             ref, name = reference_value(c, base)
             if ref is not None:
                 ax.axhline(ref, color="k", ls="--", lw=1, label=f"best classical: {name}")
@@ -289,21 +345,40 @@ def figures(data: dict[str, Any], folder: Path) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m benchmarks.quality.curve", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        prog="python -m benchmarks.quality.curve",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("--variant", default="current", help="name of this engine variant in the results")
-    p.add_argument("--param", type=_param, action="append", default=[], metavar="KEY=VALUE",
-                   help="JobParams field for this variant, e.g. --param lr_schedule=constant (repeatable)")
-    p.add_argument("--set", action="append", default=[], metavar="MODULE.NAME=JSON",
-                   help="set an engine constant for this variant, e.g. --set selfsample.pipeline.CPU_BF16=true")
+    p.add_argument(
+        "--param",
+        type=_param,
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="JobParams field for this variant, e.g. --param lr_schedule=constant (repeatable)",
+    )
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="MODULE.NAME=JSON",
+        help="set an engine constant for this variant, e.g. --set selfsample.pipeline.CPU_BF16=true",
+    )
     p.add_argument("--cases", default=",".join(DEFAULT_CASES))
     p.add_argument("--budget", type=float, default=300.0, help="training seconds (default 300, the job default)")
     p.add_argument("--marks", default=",".join(f"{m:g}" for m in MARKS), help="snapshot times (s) below the budget")
     p.add_argument("--post-passes", default="0,1,2", help="bilateral pass counts scored at every snapshot")
     p.add_argument("--out", type=Path, default=Path("bench-out/curves"))
     p.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
-    p.add_argument("--record", type=Path, default=None, metavar="QUALITY_OUT",
-                   help="also store each case's last snapshot as the 'ours' row of that quality results folder")
+    p.add_argument(
+        "--record",
+        type=Path,
+        default=None,
+        metavar="QUALITY_OUT",
+        help="also store each case's last snapshot as the 'ours' row of that quality results folder",
+    )
     p.add_argument("--report-only", action="store_true")
     p.add_argument("--publish", action="store_true", help="write benchmarks/quality/CURVES.md and figures/curve-*.png")
     args = p.parse_args(argv)
@@ -316,8 +391,12 @@ def main(argv: list[str] | None = None) -> int:
         setattr(mod, name, value)
     args.out.mkdir(parents=True, exist_ok=True)
     path = args.out / "curves.json"
-    data = json.loads(path.read_text()) if path.is_file() else {"runs": {}, "baselines": {}, "cases": {}, "commands": []}
-    command = "python -m benchmarks.quality.curve " + " ".join(shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:]))
+    data = (
+        json.loads(path.read_text()) if path.is_file() else {"runs": {}, "baselines": {}, "cases": {}, "commands": []}
+    )
+    command = "python -m benchmarks.quality.curve " + " ".join(
+        shlex.quote(a) for a in (argv if argv is not None else sys.argv[1:])
+    )
     if not args.report_only:
         if command not in data["commands"]:
             data["commands"].append(command)
@@ -330,11 +409,17 @@ def main(argv: list[str] | None = None) -> int:
             log(f"case {name}: {case.description}")
             base = baseline_scores(case, truth, data["baselines"])
             load = f"{os.getloadavg()[0]:.2f}"
-            series, output, info = run_curve(case, truth, dict(args.param), args.budget, marks, post,
-                                             base["input"]["density_iqr"], args.device)
+            series, output, info = run_curve(
+                case, truth, dict(args.param), args.budget, marks, post, base["input"]["density_iqr"], args.device
+            )
             data["runs"].setdefault(args.variant, {})[name] = {
-                "overrides": {**dict(args.param), **engine_constants}, "budget": args.budget, "points": series, "load": load,
-                "env": environment(), "when": time.strftime("%Y-%m-%dT%H:%M:%S")}
+                "overrides": {**dict(args.param), **engine_constants},
+                "budget": args.budget,
+                "points": series,
+                "load": load,
+                "env": environment(),
+                "when": time.strftime("%Y-%m-%dT%H:%M:%S"),
+            }
             path.write_text(json.dumps(data, indent=1))
             if args.record is not None:
                 record_row(args.record, case, truth, output, info, args.budget, info["seconds"], command)

@@ -62,7 +62,9 @@ def build_truth(case: Case) -> Truth | None:
     return Truth(surface, edges, np.asarray(samples), query, normals, threshold)
 
 
-def sharp_region(case: Case, surface: m.SurfaceIndex, edges: np.ndarray, threshold: float) -> tuple[np.ndarray, np.ndarray]:
+def sharp_region(
+    case: Case, surface: m.SurfaceIndex, edges: np.ndarray, threshold: float
+) -> tuple[np.ndarray, np.ndarray]:
     """Input points near sharp edges (not outliers) and the normals of their closest faces."""
     if len(edges) == 0:
         return np.empty((0, 3)), np.empty((0, 3))
@@ -97,8 +99,12 @@ def evaluate(case: Case, truth: Truth | None, output: np.ndarray, seed: int = 0)
         return Evaluation(res, None)
     dist = truth.surface.distance(output)
     sd = m.surface_distance(dist, truth.outlier_threshold)
-    res.update(dist_mean=sd.mean, dist_p95=sd.p95, outlier_share=sd.outlier_share,
-               coverage_p95=m.coverage_p95(truth.surface_samples, at_input))
+    res.update(
+        dist_mean=sd.mean,
+        dist_p95=sd.p95,
+        outlier_share=sd.outlier_share,
+        coverage_p95=m.coverage_p95(truth.surface_samples, at_input),
+    )
     if len(truth.edge_samples):
         res.update(_sharp_measures(case, truth, output, dist, seed))
     return Evaluation(res, dist)

@@ -23,7 +23,7 @@ angle sum among them.
 from __future__ import annotations
 
 import argparse
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -101,12 +101,14 @@ def engine_table(names: list[str], radii: list[float], k: int) -> None:
         for r in radii:
             near = dist <= r
             p, rec = precision_recall(labels, near)
-            print(f"| {name} | {len(pts)} | {band:.4f} | {labels.mean():.1%} | {r:g} | {near.mean():.1%} | "
-                  f"{p:.1%} | {rec:.1%} |")
+            print(
+                f"| {name} | {len(pts)} | {band:.4f} | {labels.mean():.1%} | {r:g} | {near.mean():.1%} | "
+                f"{p:.1%} | {rec:.1%} |"
+            )
 
 
 def candidates_table(names: list[str], radius: float, k: int) -> None:
-    print(f"| case | score | at its mean: labelled | precision | recall | precision at recall 0.8 / 0.9 |")
+    print("| case | score | at its mean: labelled | precision | recall | precision at recall 0.8 / 0.9 |")
     print("|---|---|---|---|---|---|")
     for name in names:
         _, unit, dist = _case_points(name)
@@ -119,8 +121,11 @@ def candidates_table(names: list[str], radius: float, k: int) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m benchmarks.quality.label_check", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        prog="python -m benchmarks.quality.label_check",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("--cases", default="sharp,denoise-0.5,denoise-1.0")
     p.add_argument("--radii", default="0.005", help="comma-separated edge distances (unit diagonal)")
     p.add_argument("--k", type=int, default=40)
@@ -128,8 +133,11 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     names = args.cases.split(",")
     radii = [float(r) for r in args.radii.split(",")]
-    run: Callable[[], None] = (lambda: candidates_table(names, radii[0], args.k)) if args.candidates \
+    run: Callable[[], None] = (
+        (lambda: candidates_table(names, radii[0], args.k))
+        if args.candidates
         else (lambda: engine_table(names, radii, args.k))
+    )
     run()
     return 0
 

@@ -10,8 +10,9 @@ from __future__ import annotations
 
 import importlib
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -23,7 +24,7 @@ from .cases import Case
 class RunSettings:
     """What the command line passes to every method."""
 
-    budget: float = 120.0          # seconds of engine training per case
+    budget: float = 120.0  # seconds of engine training per case
     seed: int = 0
     device: str = "auto"
     overrides: dict[str, Any] = field(default_factory=dict)  # extra JobParams fields for tuning
@@ -71,13 +72,25 @@ def run_engine(case: Case, settings: RunSettings, mode: str) -> tuple[np.ndarray
     from selfsample.params import JobParams
     from selfsample.pipeline import consolidate
 
-    options = {"mode": mode, "time_budget": settings.budget, "points": case.target_points,
-               "seed": settings.seed, "device": settings.device, **settings.overrides}
+    options = {
+        "mode": mode,
+        "time_budget": settings.budget,
+        "points": case.target_points,
+        "seed": settings.seed,
+        "device": settings.device,
+        **settings.overrides,
+    }
     result = consolidate(PointCloud(points=case.points.copy(), normals=None), JobParams(**options))
-    info = {"mode": mode, "stop_reason": getattr(result.stop_reason, "value", str(result.stop_reason)),
-            "iterations": int(result.iterations), "train_seconds": float(result.train_seconds),
-            "device": str(result.device), "overrides": dict(settings.overrides),
-            "subset_size": int(getattr(result, "subset_size", 0)), "balanced": bool(getattr(result, "balanced", True))}
+    info = {
+        "mode": mode,
+        "stop_reason": getattr(result.stop_reason, "value", str(result.stop_reason)),
+        "iterations": int(result.iterations),
+        "train_seconds": float(result.train_seconds),
+        "device": str(result.device),
+        "overrides": dict(settings.overrides),
+        "subset_size": int(getattr(result, "subset_size", 0)),
+        "balanced": bool(getattr(result, "balanced", True)),
+    }
     return result.points, info
 
 
@@ -89,22 +102,54 @@ METHODS: dict[str, Method] = {
     m.name: m
     for m in (
         Method("input", "the input itself", lambda case, _s: (case.points, {})),
-        Method("wlop", "CGAL WLOP, 100% of the input, density weights on",
-               _cgal(lambda c: baselines.wlop(c.points, outliers=c.has_outliers)), needs=baselines.cgal_missing),
-        Method("ear", "CGAL EAR: bilateral resampling + edge-aware upsampling to the target size",
-               _cgal(lambda c: baselines.ear(c.points, c.target_points, outliers=c.has_outliers)),
-               kinds=("sharp", "sparse", "real"), needs=baselines.cgal_missing),
-        Method("ear-edge", "CGAL EAR favouring edges: edge sensitivity 0.5, sharpness 30 (its best edge F in the sweep)",
-               _cgal(lambda c: baselines.ear(c.points, c.target_points, outliers=c.has_outliers,
-                                             edge_sensitivity=0.5, sharpness_angle=30.0)),
-               kinds=("sharp", "real"), needs=baselines.cgal_missing),
-        Method("bilateral", "CGAL bilateral smoothing, 3 passes",
-               _cgal(lambda c: baselines.bilateral(c.points, outliers=c.has_outliers)), needs=baselines.cgal_missing),
-        Method("jet", "CGAL jet smoothing",
-               _cgal(lambda c: baselines.jet(c.points, outliers=c.has_outliers)), needs=baselines.cgal_missing),
-        Method("ours", "selfsample, the case's mode, default settings",
-               lambda c, s: run_engine(c, s, c.mode), needs=engine_missing),
-        Method("ours-random", "selfsample with random (unbalanced) subsets: mode=denoise",
-               lambda c, s: run_engine(c, s, "denoise"), kinds=("sharp", "sparse"), needs=engine_missing),
+        Method(
+            "wlop",
+            "CGAL WLOP, 100% of the input, density weights on",
+            _cgal(lambda c: baselines.wlop(c.points, outliers=c.has_outliers)),
+            needs=baselines.cgal_missing,
+        ),
+        Method(
+            "ear",
+            "CGAL EAR: bilateral resampling + edge-aware upsampling to the target size",
+            _cgal(lambda c: baselines.ear(c.points, c.target_points, outliers=c.has_outliers)),
+            kinds=("sharp", "sparse", "real"),
+            needs=baselines.cgal_missing,
+        ),
+        Method(
+            "ear-edge",
+            "CGAL EAR favouring edges: edge sensitivity 0.5, sharpness 30 (its best edge F in the sweep)",
+            _cgal(
+                lambda c: baselines.ear(
+                    c.points, c.target_points, outliers=c.has_outliers, edge_sensitivity=0.5, sharpness_angle=30.0
+                )
+            ),
+            kinds=("sharp", "real"),
+            needs=baselines.cgal_missing,
+        ),
+        Method(
+            "bilateral",
+            "CGAL bilateral smoothing, 3 passes",
+            _cgal(lambda c: baselines.bilateral(c.points, outliers=c.has_outliers)),
+            needs=baselines.cgal_missing,
+        ),
+        Method(
+            "jet",
+            "CGAL jet smoothing",
+            _cgal(lambda c: baselines.jet(c.points, outliers=c.has_outliers)),
+            needs=baselines.cgal_missing,
+        ),
+        Method(
+            "ours",
+            "selfsample, the case's mode, default settings",
+            lambda c, s: run_engine(c, s, c.mode),
+            needs=engine_missing,
+        ),
+        Method(
+            "ours-random",
+            "selfsample with random (unbalanced) subsets: mode=denoise",
+            lambda c, s: run_engine(c, s, "denoise"),
+            kinds=("sharp", "sparse"),
+            needs=engine_missing,
+        ),
     )
 }

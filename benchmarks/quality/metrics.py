@@ -81,8 +81,14 @@ class SurfaceIndex:
     own ``proximity.closest_point`` needs the rtree package; this needs none.)
     """
 
-    def __init__(self, mesh: trimesh.Trimesh, samples: int = 200_000, candidates: int = 8,
-                 seed: int = 0, exact_within: float = 0.05):
+    def __init__(
+        self,
+        mesh: trimesh.Trimesh,
+        samples: int = 200_000,
+        candidates: int = 8,
+        seed: int = 0,
+        exact_within: float = 0.05,
+    ):
         pts, faces = trimesh.sample.sample_surface(mesh, samples, seed=seed)
         self.mesh = mesh
         self._faces = np.concatenate([faces, np.arange(len(mesh.faces))])
@@ -134,7 +140,7 @@ class SurfaceIndex:
         face = np.zeros(n, dtype=np.int64)
         where = np.zeros((n, 3))
         for s in range(0, len(rows), 1_000_000):  # bounded memory per batch of pairs
-            r, fc = rows[s:s + 1_000_000], faces[s:s + 1_000_000]
+            r, fc = rows[s : s + 1_000_000], faces[s : s + 1_000_000]
             cp = trimesh.triangles.closest_point(self.mesh.triangles[fc], q[r])
             d = np.linalg.norm(cp - q[r], axis=1)
             order = np.lexsort((d, r))

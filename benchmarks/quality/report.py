@@ -30,17 +30,45 @@ KIND_TITLES = {
 T0, T1 = (f"{t:g}" for t in TAUS)
 #: (metric key, column header) per case kind; "ratio" is input IQR / this IQR.
 COLUMNS: dict[str, list[tuple[str, str]]] = {
-    "sharp": [("n_eval", "points"), (f"f@{T0}", f"F@{T0}"), (f"precision@{T0}", "P"), (f"recall@{T0}", "R"),
-              (f"f@{T1}", f"F@{T1}"), ("nerr_in_out", "normal err in+out (deg)"), ("nerr_out", "normal err out (deg)"),
-              ("dist_mean", "dist mean"), ("dist_p95", "dist p95"), ("outlier_share", "outliers"), ("seconds", "s")],
-    "sparse": [("n_out", "points"), ("density_iqr", "density IQR"), ("ratio", "input IQR / IQR"),
-               ("density_rel_iqr", "IQR / median"), ("coverage_p95", "coverage p95"), ("dist_mean", "dist mean"),
-               ("dist_p95", "dist p95"), ("seconds", "s")],
-    "denoise": [("n_out", "points"), ("dist_mean", "dist mean"), ("dist_p95", "dist p95"),
-                ("outlier_share", "outliers"), ("nerr_out", "sharp normal err (deg)"), (f"f@{T0}", f"F@{T0}"),
-                ("seconds", "s")],
-    "real": [("n_out", "points"), ("density_iqr", "density IQR"), ("ratio", "input IQR / IQR"),
-             ("density_rel_iqr", "IQR / median"), ("seconds", "s")],
+    "sharp": [
+        ("n_eval", "points"),
+        (f"f@{T0}", f"F@{T0}"),
+        (f"precision@{T0}", "P"),
+        (f"recall@{T0}", "R"),
+        (f"f@{T1}", f"F@{T1}"),
+        ("nerr_in_out", "normal err in+out (deg)"),
+        ("nerr_out", "normal err out (deg)"),
+        ("dist_mean", "dist mean"),
+        ("dist_p95", "dist p95"),
+        ("outlier_share", "outliers"),
+        ("seconds", "s"),
+    ],
+    "sparse": [
+        ("n_out", "points"),
+        ("density_iqr", "density IQR"),
+        ("ratio", "input IQR / IQR"),
+        ("density_rel_iqr", "IQR / median"),
+        ("coverage_p95", "coverage p95"),
+        ("dist_mean", "dist mean"),
+        ("dist_p95", "dist p95"),
+        ("seconds", "s"),
+    ],
+    "denoise": [
+        ("n_out", "points"),
+        ("dist_mean", "dist mean"),
+        ("dist_p95", "dist p95"),
+        ("outlier_share", "outliers"),
+        ("nerr_out", "sharp normal err (deg)"),
+        (f"f@{T0}", f"F@{T0}"),
+        ("seconds", "s"),
+    ],
+    "real": [
+        ("n_out", "points"),
+        ("density_iqr", "density IQR"),
+        ("ratio", "input IQR / IQR"),
+        ("density_rel_iqr", "IQR / median"),
+        ("seconds", "s"),
+    ],
 }
 
 
@@ -84,8 +112,11 @@ def kind_table(results: dict[str, Any], kind: str) -> list[str]:
     for meth in methods:
         rows = [results["runs"][c].get(meth, {}) for c in names]
         # "not run on <kind> cases" is the design (README, Methods), not news
-        notes += [f"- `{meth}` on `{c}`: {r['status']}: {r['reason']}" for c, r in zip(names, rows, strict=True)
-                  if r.get("status") in ("skipped", "failed") and not r["reason"].startswith("not run on")]
+        notes += [
+            f"- `{meth}` on `{c}`: {r['status']}: {r['reason']}"
+            for c, r in zip(names, rows, strict=True)
+            if r.get("status") in ("skipped", "failed") and not r["reason"].startswith("not run on")
+        ]
         if not any(r.get("status") == "ok" for r in rows):
             continue
         cells = [meth]
@@ -117,26 +148,52 @@ def criteria(results: dict[str, Any]) -> list[str]:
 
     ears = ("ear", "ear-edge")
     if "sharp" in results["runs"]:
-        add(f"sharp: edge F@{T0} above the best EAR's ({', '.join(ears)})", _get(results, "sharp", "ours", f"f@{T0}"),
-            _best(results, "sharp", ears, f"f@{T0}", max), above)
-        add("sharp: sharp-region normal error (in+out) below the best EAR's", _get(results, "sharp", "ours", "nerr_in_out"),
-            _best(results, "sharp", ears, "nerr_in_out", min), below)
+        add(
+            f"sharp: edge F@{T0} above the best EAR's ({', '.join(ears)})",
+            _get(results, "sharp", "ours", f"f@{T0}"),
+            _best(results, "sharp", ears, f"f@{T0}", max),
+            above,
+        )
+        add(
+            "sharp: sharp-region normal error (in+out) below the best EAR's",
+            _get(results, "sharp", "ours", "nerr_in_out"),
+            _best(results, "sharp", ears, "nerr_in_out", min),
+            below,
+        )
     if "sparse" in results["runs"]:
-        add("sparse: density IQR at least 2.5x tighter than the input's (input IQR / IQR)",
-            _get(results, "sparse", "ours", "ratio"), 2.5, lambda a, b: a >= b)
-        add("sparse: no holes (coverage p95 not above the input's)", _get(results, "sparse", "ours", "coverage_p95"),
-            _get(results, "sparse", "input", "coverage_p95"), lambda a, b: a <= b)
-        add("sparse: ours' input IQR / IQR vs WLOP's (the paper: WLOP about 1, no tightening)",
-            _get(results, "sparse", "ours", "ratio"), _get(results, "sparse", "wlop", "ratio"), above)
+        add(
+            "sparse: density IQR at least 2.5x tighter than the input's (input IQR / IQR)",
+            _get(results, "sparse", "ours", "ratio"),
+            2.5,
+            lambda a, b: a >= b,
+        )
+        add(
+            "sparse: no holes (coverage p95 not above the input's)",
+            _get(results, "sparse", "ours", "coverage_p95"),
+            _get(results, "sparse", "input", "coverage_p95"),
+            lambda a, b: a <= b,
+        )
+        add(
+            "sparse: ours' input IQR / IQR vs WLOP's (the paper: WLOP about 1, no tightening)",
+            _get(results, "sparse", "ours", "ratio"),
+            _get(results, "sparse", "wlop", "ratio"),
+            above,
+        )
     smoothers = ("bilateral", "jet", "wlop")
     for case, rec in results["cases"].items():
         if rec["kind"] == "denoise" and case in results["runs"]:
-            add(f"{case}: mean distance to the surface below the best CGAL smoother's ({', '.join(smoothers)})",
-                _get(results, case, "ours", "dist_mean"), _best(results, case, smoothers, "dist_mean", min), below)
+            add(
+                f"{case}: mean distance to the surface below the best CGAL smoother's ({', '.join(smoothers)})",
+                _get(results, case, "ours", "dist_mean"),
+                _best(results, case, smoothers, "dist_mean", min),
+                below,
+            )
     lines = ["| criterion | ours | reference | ours / reference | met |", "|---|---|---|---|---|"]
     for what, ours, ref, ok in rows:
         ratio = ours / ref if ours is not None and ref else None
-        lines.append(f"| {what} | {fmt(ours)} | {fmt(ref)} | {fmt(ratio)} | {'-' if ok is None else ('yes' if ok else 'no')} |")
+        lines.append(
+            f"| {what} | {fmt(ours)} | {fmt(ref)} | {fmt(ratio)} | {'-' if ok is None else ('yes' if ok else 'no')} |"
+        )
     return lines
 
 
@@ -197,8 +254,9 @@ def normal_error_bars(results: dict[str, Any], case: str, path: Path) -> Path | 
     return path
 
 
-def _colours(results: dict[str, Any], out: Path, case: str, meth: str, pts: np.ndarray, idx: np.ndarray,
-             by_distance: bool):
+def _colours(
+    results: dict[str, Any], out: Path, case: str, meth: str, pts: np.ndarray, idx: np.ndarray, by_distance: bool
+):
     """Distance to the true surface (noise shows), or log density (sparse regions show)."""
     rec = results["cases"][case]
     if by_distance:
@@ -230,7 +288,8 @@ def render(results: dict[str, Any], out: Path, case: str, path: Path, per_panel:
     rng = np.random.default_rng(1)
     picks = {k: np.sort(rng.choice(len(v), min(per_panel, len(v)), replace=False)) for k, v in clouds.items()}
     by_distance = results["cases"][case]["kind"] in ("sharp", "denoise") and all(
-        (out / "outputs" / case / f"{mm}.dist.npy").is_file() for mm in clouds)
+        (out / "outputs" / case / f"{mm}.dist.npy").is_file() for mm in clouds
+    )
     ref_c, lo, hi, cmap, label = _colours(results, out, case, "input", ref, picks["input"], by_distance)
     if lo is None:
         lo, hi = np.percentile(ref_c, [2, 98])
@@ -287,10 +346,14 @@ def figures(results: dict[str, Any], out: Path, folder: Path) -> dict[str, list[
 # ------------------------------------------------------------------ markdown
 def markdown(results: dict[str, Any], figs: dict[str, list[Path]], fig_prefix: str, command: str) -> str:
     made_by = results.get("commands") or ["(not recorded)"]
-    lines = ["# Quality benchmark report", "",
-             "Rows made by " + "; ".join(f"`{c}`" for c in made_by) + f"; this page written by `{command}`.",
-             "Definitions of every measure: [README.md](README.md) in `benchmarks/quality/`.",
-             "Distances are fractions of the bounding-box diagonal.", ""]
+    lines = [
+        "# Quality benchmark report",
+        "",
+        "Rows made by " + "; ".join(f"`{c}`" for c in made_by) + f"; this page written by `{command}`.",
+        "Definitions of every measure: [README.md](README.md) in `benchmarks/quality/`.",
+        "Distances are fractions of the bounding-box diagonal.",
+        "",
+    ]
     lines += run_summary(results)
     lines += ["", "## The issue's criteria", ""] + criteria(results)
     for kind in KIND_ORDER:
@@ -300,7 +363,9 @@ def markdown(results: dict[str, Any], figs: dict[str, list[Path]], fig_prefix: s
         lines += ["", f"## {KIND_TITLES[kind]}", ""]
         for case, rec in results["cases"].items():
             if rec["kind"] == kind and case in results["runs"]:
-                lines.append(f"- `{case}`: {rec['description']}; {rec['n']} input points, target {rec['target_points']}")
+                lines.append(
+                    f"- `{case}`: {rec['description']}; {rec['n']} input points, target {rec['target_points']}"
+                )
         lines += [""] + table + [""]
         for case, rec in results["cases"].items():
             if rec["kind"] == kind:
@@ -310,9 +375,14 @@ def markdown(results: dict[str, Any], figs: dict[str, list[Path]], fig_prefix: s
     lines += ["", "## Engine runs", ""] + engine_runs(results)
     curves = Path(__file__).resolve().parent / "CURVES.md"
     if curves.is_file():
-        lines += ["", "## Learning curves (quality against training time)", "",
-                  "From `python -m benchmarks.quality.curve`; see its section in README.md.", "",
-                  curves.read_text().strip().replace("](figures/", f"]({fig_prefix}")]
+        lines += [
+            "",
+            "## Learning curves (quality against training time)",
+            "",
+            "From `python -m benchmarks.quality.curve`; see its section in README.md.",
+            "",
+            curves.read_text().strip().replace("](figures/", f"]({fig_prefix}"),
+        ]
     if CLOSING_NOTE.is_file():
         lines += ["", "## Closing note", "", CLOSING_NOTE.read_text().strip()]
     return "\n".join(lines) + "\n"
@@ -325,23 +395,29 @@ def run_summary(results: dict[str, Any]) -> list[str]:
     env = rows[-1]["env"]
     budgets = sorted({r["settings"]["budget"] for r in rows})
     whens = sorted(r["when"] for r in rows)
-    return [f"Rows made {whens[0]} .. {whens[-1]}; engine budget(s) {', '.join(fmt(b) for b in budgets)} s;",
-            f"{env['cpus']} CPUs, {env['machine']}; python {env['python']}, numpy {env['numpy']},",
-            f"scipy {env['scipy']}, trimesh {env['trimesh']}, torch {env['torch']}, cgal {env['cgal']}."]
+    return [
+        f"Rows made {whens[0]} .. {whens[-1]}; engine budget(s) {', '.join(fmt(b) for b in budgets)} s;",
+        f"{env['cpus']} CPUs, {env['machine']}; python {env['python']}, numpy {env['numpy']},",
+        f"scipy {env['scipy']}, trimesh {env['trimesh']}, torch {env['torch']}, cgal {env['cgal']}.",
+    ]
 
 
 def engine_runs(results: dict[str, Any]) -> list[str]:
-    lines = ["| case | method | stop reason | iterations | train s | total s | budget s | overrides |",
-             "|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "| case | method | stop reason | iterations | train s | total s | budget s | overrides |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     found = False
     for case, runs in results["runs"].items():
         for meth, r in runs.items():
             info = r.get("info") or {}
             if r.get("status") == "ok" and "iterations" in info:
                 found = True
-                lines.append(f"| {case} | {meth} | {info['stop_reason']} | {info['iterations']} | "
-                             f"{fmt(info['train_seconds'])} | {fmt(r['seconds'])} | {fmt(r['settings']['budget'])} | "
-                             f"{info.get('overrides') or '-'} |")
+                lines.append(
+                    f"| {case} | {meth} | {info['stop_reason']} | {info['iterations']} | "
+                    f"{fmt(info['train_seconds'])} | {fmt(r['seconds'])} | {fmt(r['settings']['budget'])} | "
+                    f"{info.get('overrides') or '-'} |"
+                )
     return lines if found else ["No engine run in these results."]
 
 

@@ -15,10 +15,11 @@ import platform
 import sys
 import time
 import traceback
+from collections.abc import Iterable
 from dataclasses import asdict
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any
 
 import numpy as np
 
@@ -48,8 +49,7 @@ def save_results(out: Path, results: dict[str, Any]) -> Path:
 
 def environment() -> dict[str, Any]:
     """Versions and machine, recorded with every row."""
-    env: dict[str, Any] = {"python": platform.python_version(), "machine": platform.platform(),
-                           "cpus": os.cpu_count()}
+    env: dict[str, Any] = {"python": platform.python_version(), "machine": platform.platform(), "cpus": os.cpu_count()}
     for mod in ("numpy", "scipy", "trimesh", "torch"):
         try:
             env[mod] = __import__(mod).__version__
@@ -68,9 +68,16 @@ def outputs_dir(out: Path, case: str) -> Path:
     return out / "outputs" / case
 
 
-def run_all(out: Path, case_names: Iterable[str], method_names: Iterable[str], settings: RunSettings,
-            data: Path, real_max_points: int, points: int = cases_mod.CASE_POINTS,
-            command: str = "") -> dict[str, Any]:
+def run_all(
+    out: Path,
+    case_names: Iterable[str],
+    method_names: Iterable[str],
+    settings: RunSettings,
+    data: Path,
+    real_max_points: int,
+    points: int = cases_mod.CASE_POINTS,
+    command: str = "",
+) -> dict[str, Any]:
     """Build each case, run each applicable method, measure, save after every row."""
     out.mkdir(parents=True, exist_ok=True)
     results = load_results(out)
@@ -96,17 +103,23 @@ def run_all(out: Path, case_names: Iterable[str], method_names: Iterable[str], s
         truth = build_truth(case)
         for mname in method_names:
             row = run_one(case, truth, mname, settings, out)
-            row.update(when=datetime.now(timezone.utc).isoformat(timespec="seconds"), env=env,
-                       settings=asdict(settings))
+            row.update(when=datetime.now(UTC).isoformat(timespec="seconds"), env=env, settings=asdict(settings))
             results["runs"].setdefault(name, {})[mname] = row
             save_results(out, results)
     return results
 
 
 def case_record(case: cases_mod.Case) -> dict[str, Any]:
-    return {"kind": case.kind, "mode": case.mode, "n": case.n, "target_points": case.target_points,
-            "noise_sigma": case.noise_sigma, "has_outliers": case.has_outliers,
-            "description": case.description, "seed": case.seed}
+    return {
+        "kind": case.kind,
+        "mode": case.mode,
+        "n": case.n,
+        "target_points": case.target_points,
+        "noise_sigma": case.noise_sigma,
+        "has_outliers": case.has_outliers,
+        "description": case.description,
+        "seed": case.seed,
+    }
 
 
 def run_one(case: cases_mod.Case, truth, mname: str, settings: RunSettings, out: Path) -> dict[str, Any]:
@@ -121,8 +134,11 @@ def run_one(case: cases_mod.Case, truth, mname: str, settings: RunSettings, out:
         result = method.run(case, settings)
     except Exception as exc:  # a failing method is a row of the report, not the end of it
         log(f"  {mname}: FAILED {exc!r}")
-        return {"status": "failed", "reason": f"{type(exc).__name__}: {exc}",
-                "traceback": traceback.format_exc(limit=5)}
+        return {
+            "status": "failed",
+            "reason": f"{type(exc).__name__}: {exc}",
+            "traceback": traceback.format_exc(limit=5),
+        }
     folder = outputs_dir(out, case.name)
     folder.mkdir(parents=True, exist_ok=True)
     np.save(folder / f"{mname}.npy", result.points.astype(np.float32))
@@ -130,5 +146,7 @@ def run_one(case: cases_mod.Case, truth, mname: str, settings: RunSettings, out:
     ev = evaluate(case, truth, result.points, seed=settings.seed)
     if ev.surface_dist is not None:
         np.save(folder / f"{mname}.dist.npy", ev.surface_dist.astype(np.float32))
-    log(f"  {mname}: {len(result.points)} points in {result.seconds:.1f}s (measured in {time.perf_counter() - t0:.1f}s)")
+    log(
+        f"  {mname}: {len(result.points)} points in {result.seconds:.1f}s (measured in {time.perf_counter() - t0:.1f}s)"
+    )
     return {"status": "ok", "seconds": result.seconds, "metrics": ev.measures, "info": result.info}

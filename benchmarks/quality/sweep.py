@@ -16,15 +16,17 @@ from . import baselines as b
 from .cases import CASE_POINTS, build_case, data_dir
 from .evaluate import build_truth, evaluate
 
-WLOP_RADII = (2.0, 4.0, 8.0)                              # average spacings
-EAR_SETTINGS = ((0.0, 25.0), (0.5, 30.0), (1.0, 25.0))    # (edge sensitivity, sharpness angle)
+WLOP_RADII = (2.0, 4.0, 8.0)  # average spacings
+EAR_SETTINGS = ((0.0, 25.0), (0.5, 30.0), (1.0, 25.0))  # (edge sensitivity, sharpness angle)
 
 
 def line(name: str, res: dict, seconds: float) -> str:
-    return (f"{name:28s} F@0.005={res.get('f@0.005', float('nan')):.3f} "
-            f"nerr={res.get('nerr_in_out', float('nan')):5.2f} dist={res['dist_mean']:.4f} "
-            f"IQR={res['density_iqr']:.3g} IQR/med={res['density_rel_iqr']:.2f} "
-            f"cov95={res['coverage_p95']:.4f} {seconds:5.1f}s")
+    return (
+        f"{name:28s} F@0.005={res.get('f@0.005', float('nan')):.3f} "
+        f"nerr={res.get('nerr_in_out', float('nan')):5.2f} dist={res['dist_mean']:.4f} "
+        f"IQR={res['density_iqr']:.3g} IQR/med={res['density_rel_iqr']:.2f} "
+        f"cov95={res['coverage_p95']:.4f} {seconds:5.1f}s"
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -41,12 +43,25 @@ def main(argv: list[str] | None = None) -> int:
         for r in WLOP_RADII:
             t = time.perf_counter()
             out = b.wlop(case.points, outliers=case.has_outliers, radius_spacings=r)
-            print(line(f"wlop radius={r:g} spacings", evaluate(case, truth, out).measures, time.perf_counter() - t), flush=True)
+            print(
+                line(f"wlop radius={r:g} spacings", evaluate(case, truth, out).measures, time.perf_counter() - t),
+                flush=True,
+            )
         for sens, angle in EAR_SETTINGS:
             t = time.perf_counter()
-            out = b.ear(case.points, case.target_points, outliers=case.has_outliers,
-                        edge_sensitivity=sens, sharpness_angle=angle)
-            print(line(f"ear sens={sens:g} angle={angle:g}", evaluate(case, truth, out).measures, time.perf_counter() - t), flush=True)
+            out = b.ear(
+                case.points,
+                case.target_points,
+                outliers=case.has_outliers,
+                edge_sensitivity=sens,
+                sharpness_angle=angle,
+            )
+            print(
+                line(
+                    f"ear sens={sens:g} angle={angle:g}", evaluate(case, truth, out).measures, time.perf_counter() - t
+                ),
+                flush=True,
+            )
     return 0
 
 

@@ -35,8 +35,13 @@ def _prepared(case: cases_mod.Case, iterations: int):
     from selfsample.params import JobParams
     from selfsample.pipeline import make_trainer, prepare
 
-    params = JobParams(mode=case.mode, time_budget=604800, max_iterations=iterations, min_iterations=iterations,
-                       points=case.target_points)
+    params = JobParams(
+        mode=case.mode,
+        time_budget=604800,
+        max_iterations=iterations,
+        min_iterations=iterations,
+        points=case.target_points,
+    )
     prep = prepare(PointCloud(points=case.points.copy(), normals=None), params)
     return prep, make_trainer(prep)
 
@@ -54,8 +59,9 @@ def edge_biased(prep, model, n: int, factor: float, weight: float, autocast: boo
 
     rng = np.random.default_rng(7)
     many = int(n * factor)
-    new = _finish(prep, synthesise(model, prep.unit, int(many * 1.03), prep.sampler(rng), prep.device,
-                                   autocast=autocast), many, 7)
+    new = _finish(
+        prep, synthesise(model, prep.unit, int(many * 1.03), prep.sampler(rng), prep.device, autocast=autocast), many, 7
+    )
     score = sharpness(new.astype(np.float64), prep.params.k)
     w = np.where(score > score.mean(), weight, 1.0)
     return new[rng.choice(len(new), n, replace=False, p=w / w.sum())]
@@ -96,8 +102,11 @@ def run_variant(name: str, prep, model, n: int, autocast: bool) -> np.ndarray:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m benchmarks.quality.synthesis_check", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        prog="python -m benchmarks.quality.synthesis_check",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("--case", default="sharp")
     p.add_argument("--iterations", type=int, default=2000)
     p.add_argument("--model", type=Path, help="saved EMA model: loaded if it exists, else trained and saved")
@@ -117,8 +126,9 @@ def main(argv: list[str] | None = None) -> int:
     print("| variant | " + " | ".join(KEYS) + " |")
     print("|---" * (len(KEYS) + 1) + "|")
     for name in args.variants.split(","):
-        m = evaluate(case, truth, run_variant(name, prep, model, case.target_points, trainer.use_autocast),
-                     seed=0).measures
+        m = evaluate(
+            case, truth, run_variant(name, prep, model, case.target_points, trainer.use_autocast), seed=0
+        ).measures
         print(f"| {name} | " + " | ".join(f"{m.get(k, float('nan')):.4f}" for k in KEYS) + " |", flush=True)
     return 0
 

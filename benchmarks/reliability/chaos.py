@@ -172,14 +172,21 @@ class Chaos:
 
         job_id = uuid.uuid4().hex
         create_job(
-            self.conn, self.records, self.storage, self.settings,
-            job_id=job_id, input_path=scan, fmt=scan.suffix.lstrip("."),
-            params=JobParams.model_validate(params), input_info={"filename": scan.name},
+            self.conn,
+            self.records,
+            self.storage,
+            self.settings,
+            job_id=job_id,
+            input_path=scan,
+            fmt=scan.suffix.lstrip("."),
+            params=JobParams.model_validate(params),
+            input_info={"filename": scan.name},
         )
         return job_id
 
-    def run(self, scan: Path, plan: list[tuple[str, str]], params: dict[str, str] | None = None,
-            timeout: float = 300.0) -> JobOutcome:
+    def run(
+        self, scan: Path, plan: list[tuple[str, str]], params: dict[str, str] | None = None, timeout: float = 300.0
+    ) -> JobOutcome:
         """Submit a job, kill its worker at each (stage, kind) of ``plan``, wait for its end."""
         params = params or CHAOS_JOB
         self.ensure_worker()
@@ -271,8 +278,9 @@ class Chaos:
         raise AssertionError(f"job {job_id} did not finish")
 
 
-def redis_restarts(stack, scan: Path, restarts: int, jobs: int, params: dict[str, str] | None = None,
-                   timeout: float = 600.0) -> dict[str, Any]:
+def redis_restarts(
+    stack, scan: Path, restarts: int, jobs: int, params: dict[str, str] | None = None, timeout: float = 600.0
+) -> dict[str, Any]:
     """Restart Redis (SIGTERM, as `docker restart` does; AOF on) ``restarts`` times while
     ``jobs`` jobs are queued and running; count the jobs that did not succeed."""
     chaos = Chaos(stack.settings, stack.workers)
@@ -335,28 +343,40 @@ def main(argv: list[str] | None = None) -> int:
             started = time.monotonic()
             out = chaos.run(scan, plan)
             outcomes.append(out)
-            print(f"job {n + 1}: {out.state} after {len(out.kills)} kills "
-                  f"({', '.join(f'{k.stage}/{k.kind}@{k.iteration}' for k in out.kills)}), "
-                  f"resumed_from={out.resumed_from}, attempts={out.attempts}, "
-                  f"partial={len(out.partial_files)}, regressions={len(out.regressions)}, "
-                  f"{time.monotonic() - started:.0f} s", flush=True)
+            print(
+                f"job {n + 1}: {out.state} after {len(out.kills)} kills "
+                f"({', '.join(f'{k.stage}/{k.kind}@{k.iteration}' for k in out.kills)}), "
+                f"resumed_from={out.resumed_from}, attempts={out.attempts}, "
+                f"partial={len(out.partial_files)}, regressions={len(out.regressions)}, "
+                f"{time.monotonic() - started:.0f} s",
+                flush=True,
+            )
             for problem in out.partial_files + out.regressions:
                 print("   ", problem)
         restarts = redis_restarts(stack, scan, args.redis_restarts, args.redis_jobs) if args.redis_restarts else {}
     kills = sum(len(o.kills) for o in outcomes)
     survived = sum(len(o.kills) for o in outcomes if o.survived)
-    waits = sorted(k.seconds_to_next_attempt for o in outcomes for k in o.kills
-                   if k.seconds_to_next_attempt is not None)
+    waits = sorted(
+        k.seconds_to_next_attempt for o in outcomes for k in o.kills if k.seconds_to_next_attempt is not None
+    )
     by_stage = {s: sum(1 for o in outcomes for k in o.kills if k.stage == s) for s in STAGES}
-    print(json.dumps({
-        "jobs": len(outcomes), "jobs_succeeded": sum(o.state == "succeeded" for o in outcomes),
-        "kills": kills, "kills_survived": survived, "kills_by_stage": by_stage,
-        "partial_files_seen": sum(len(o.partial_files) for o in outcomes),
-        "training_regressions": sum(len(o.regressions) for o in outcomes),
-        "stray_temporaries": sum(o.stray_temporaries for o in outcomes),
-        "restart_seconds_max": max(waits) if waits else None,
-        **restarts,
-    }, indent=2))
+    print(
+        json.dumps(
+            {
+                "jobs": len(outcomes),
+                "jobs_succeeded": sum(o.state == "succeeded" for o in outcomes),
+                "kills": kills,
+                "kills_survived": survived,
+                "kills_by_stage": by_stage,
+                "partial_files_seen": sum(len(o.partial_files) for o in outcomes),
+                "training_regressions": sum(len(o.regressions) for o in outcomes),
+                "stray_temporaries": sum(o.stray_temporaries for o in outcomes),
+                "restart_seconds_max": max(waits) if waits else None,
+                **restarts,
+            },
+            indent=2,
+        )
+    )
     return 0 if all(o.survived for o in outcomes) and not restarts.get("jobs_lost") else 1
 
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 import io
 import random
 import re
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 
@@ -26,8 +26,14 @@ def _cube(n: int, seed: int = 0) -> np.ndarray:
     return pts
 
 
-def _ply(points: np.ndarray, *, fmt: str = "binary_little_endian", normals: bool = False,
-         faces: int = 0, dtype: str = "float") -> bytes:
+def _ply(
+    points: np.ndarray,
+    *,
+    fmt: str = "binary_little_endian",
+    normals: bool = False,
+    faces: int = 0,
+    dtype: str = "float",
+) -> bytes:
     n = len(points)
     props = "".join(f"property {dtype} {c}\n" for c in "xyz")
     if normals:
@@ -112,14 +118,14 @@ def delete_span(data: bytes, rng: random.Random) -> bytes:
     if not data:
         return data
     at = rng.randrange(len(data))
-    return data[:at] + data[at + rng.randint(1, 256):]
+    return data[:at] + data[at + rng.randint(1, 256) :]
 
 
 def duplicate_span(data: bytes, rng: random.Random) -> bytes:
     if not data:
         return data
     at = rng.randrange(len(data))
-    span = data[at: at + rng.randint(1, 256)]
+    span = data[at : at + rng.randint(1, 256)]
     return data[:at] + span * rng.randint(2, 50) + data[at:]
 
 
@@ -130,7 +136,7 @@ def huge_count(data: bytes, rng: random.Random) -> bytes:
     if not lines:
         return value + b"\n" + data
     m = rng.choice(lines)
-    return data[: m.start(2)] + value + data[m.end(2):]
+    return data[: m.start(2)] + value + data[m.end(2) :]
 
 
 def wrong_type(data: bytes, rng: random.Random) -> bytes:
@@ -138,7 +144,7 @@ def wrong_type(data: bytes, rng: random.Random) -> bytes:
     if not props:
         return flip_bytes(data, rng)
     m = rng.choice(props)
-    return data[: m.start(1)] + rng.choice(BAD_TYPES).encode() + data[m.end(1):]
+    return data[: m.start(1)] + rng.choice(BAD_TYPES).encode() + data[m.end(1) :]
 
 
 def bad_token(data: bytes, rng: random.Random) -> bytes:
@@ -147,7 +153,7 @@ def bad_token(data: bytes, rng: random.Random) -> bytes:
     if not numbers:
         return data + b"\n" + rng.choice(BAD_TOKENS)
     m = rng.choice(numbers)
-    return data[: m.start()] + rng.choice(BAD_TOKENS) + data[m.end():]
+    return data[: m.start()] + rng.choice(BAD_TOKENS) + data[m.end() :]
 
 
 def nan_binary(data: bytes, rng: random.Random) -> bytes:
@@ -158,7 +164,7 @@ def nan_binary(data: bytes, rng: random.Random) -> bytes:
         return data
     at = rng.randrange(start, len(data) - 3)
     value = np.array([rng.choice([np.nan, np.inf, -np.inf, 3e38])], "<f4").tobytes()
-    return data[:at] + value + data[at + 4:]
+    return data[:at] + value + data[at + 4 :]
 
 
 def long_line(data: bytes, rng: random.Random) -> bytes:
@@ -183,8 +189,19 @@ def garbage(data: bytes, rng: random.Random) -> bytes:
 
 
 MUTATIONS: list[Mutation] = [
-    truncate, flip_bytes, insert_garbage, delete_span, duplicate_span, huge_count,
-    wrong_type, bad_token, nan_binary, long_line, non_utf8, line_endings, garbage,
+    truncate,
+    flip_bytes,
+    insert_garbage,
+    delete_span,
+    duplicate_span,
+    huge_count,
+    wrong_type,
+    bad_token,
+    nan_binary,
+    long_line,
+    non_utf8,
+    line_endings,
+    garbage,
 ]
 
 
@@ -227,8 +244,9 @@ HOSTILE_NAMES: list[bytes] = [
 # -- raw multipart --------------------------------------------------------------
 
 
-def multipart(fields: dict[bytes, bytes], filename: bytes | None, content: bytes,
-              boundary: bytes = b"hostile-boundary-7d1f") -> tuple[bytes, str]:
+def multipart(
+    fields: dict[bytes, bytes], filename: bytes | None, content: bytes, boundary: bytes = b"hostile-boundary-7d1f"
+) -> tuple[bytes, str]:
     """A multipart/form-data body built byte by byte, so names need not be valid UTF-8
     (HTTP clients refuse to send what a hostile station could). Returns (body, content type)."""
     parts = [
@@ -237,8 +255,13 @@ def multipart(fields: dict[bytes, bytes], filename: bytes | None, content: bytes
     ]
     if filename is not None:
         parts.append(
-            b"--" + boundary + b'\r\nContent-Disposition: form-data; name="file"; filename="' + filename
-            + b'"\r\nContent-Type: application/octet-stream\r\n\r\n' + content + b"\r\n"
+            b"--"
+            + boundary
+            + b'\r\nContent-Disposition: form-data; name="file"; filename="'
+            + filename
+            + b'"\r\nContent-Type: application/octet-stream\r\n\r\n'
+            + content
+            + b"\r\n"
         )
     body = b"".join(parts) + b"--" + boundary + b"--\r\n"
     return body, "multipart/form-data; boundary=" + boundary.decode("latin-1")

@@ -111,22 +111,43 @@ def fuzz_readers(seconds: float, workdir: Path, seed: int) -> dict:
         ext = name.rsplit(".", 1)[1]
         (seeds_dir / name).write_bytes(bytes([EXTENSIONS.index(ext)]) + data)
     stats_path = workdir / "stats.json"
-    env = {**os.environ, "FUZZ_STATS": str(stats_path), "FUZZ_SECONDS": str(seconds), "FUZZ_SEED": str(seed),
-           "OMP_NUM_THREADS": "1", "PYTHONWARNINGS": "ignore"}
+    env = {
+        **os.environ,
+        "FUZZ_STATS": str(stats_path),
+        "FUZZ_SECONDS": str(seconds),
+        "FUZZ_SEED": str(seed),
+        "OMP_NUM_THREADS": "1",
+        "PYTHONWARNINGS": "ignore",
+    }
     try:
         import atheris  # noqa: F401
+
         engine = "atheris"
     except ImportError:
         engine = "corpus mutations (atheris not installed)"
-    args = [sys.executable, "-m", "benchmarks.reliability.fuzz", "--child",
-            f"-max_total_time={int(seconds)}", "-timeout=10", "-rss_limit_mb=2048", f"-seed={seed}",
-            "-max_len=262144", f"-artifact_prefix={workdir}/", "-print_final_stats=1", str(seeds_dir)]
+    args = [
+        sys.executable,
+        "-m",
+        "benchmarks.reliability.fuzz",
+        "--child",
+        f"-max_total_time={int(seconds)}",
+        "-timeout=10",
+        "-rss_limit_mb=2048",
+        f"-seed={seed}",
+        "-max_len=262144",
+        f"-artifact_prefix={workdir}/",
+        "-print_final_stats=1",
+        str(seeds_dir),
+    ]
     started = time.monotonic()
     done = subprocess.run(args, env=env, capture_output=True, text=True, timeout=seconds + 120)
     stats = json.loads(stats_path.read_text()) if stats_path.exists() else {}
     runs = re.search(r"Done (\d+) runs", done.stderr)
-    crashes = sorted(p.name for p in workdir.glob("crash-*")) + sorted(p.name for p in workdir.glob("timeout-*")) \
+    crashes = (
+        sorted(p.name for p in workdir.glob("crash-*"))
+        + sorted(p.name for p in workdir.glob("timeout-*"))
         + sorted(p.name for p in workdir.glob("oom-*"))
+    )
     report = {
         "target": "readers",
         "engine": engine,
@@ -172,15 +193,19 @@ def fuzz_upload(seconds: float, workdir: Path, seed: int) -> dict:
         with stack.api.client() as client:
             deadline = time.monotonic() + seconds
             while time.monotonic() < deadline:
-                seed_name, data = corpus.hostile(rng, seeds) if rng.random() < 0.8 else \
-                    (rng.choice(sorted(seeds)), seeds[rng.choice(sorted(seeds))])
+                seed_name, data = (
+                    corpus.hostile(rng, seeds)
+                    if rng.random() < 0.8
+                    else (rng.choice(sorted(seeds)), seeds[rng.choice(sorted(seeds))])
+                )
                 name = rng.choice(corpus.HOSTILE_NAMES) if rng.random() < 0.3 else seed_name.encode()
                 if rng.random() < 0.5:
                     name = corpus.with_extension(name, seed_name)
                 form = dict(fields)
                 if rng.random() < 0.3:
                     form[rng.choice(sorted(fields) + [b"format", b"label", b"junk"])] = rng.choice(
-                        [b"nan", b"-1", b"1e999", b"\xff", b"", b"x" * 9000, rng.randbytes(20)])
+                        [b"nan", b"-1", b"1e999", b"\xff", b"", b"x" * 9000, rng.randbytes(20)]
+                    )
                 body, ctype = corpus.multipart(form, name.replace(b'"', b"'"), data)
                 started = time.perf_counter()
                 try:
@@ -240,8 +265,12 @@ def main(argv: list[str] | None = None) -> int:
             reports.append(fuzz_upload(args.seconds * share[1], Path(tmp) / "upload", args.seed))
             print(json.dumps(reports[-1]), flush=True)
     bad = sum(r.get("crashes", 0) + r.get("server_errors", 0) + r.get("connection_failures", 0) for r in reports)
-    summary = {"inputs": sum(r["inputs"] for r in reports), "crashes": sum(r.get("crashes", 0) for r in reports),
-               "server_errors": sum(r.get("server_errors", 0) for r in reports), "failed": bad > 0}
+    summary = {
+        "inputs": sum(r["inputs"] for r in reports),
+        "crashes": sum(r.get("crashes", 0) for r in reports),
+        "server_errors": sum(r.get("server_errors", 0) for r in reports),
+        "failed": bad > 0,
+    }
     print(json.dumps(summary))
     return 1 if bad else 0
 

@@ -93,8 +93,9 @@ async def _stream(base: str, ids: list[str], until: float, out: dict, n: int, ho
                 out["error_kinds"].append(type(exc).__name__)
 
 
-async def _drive(base: str, ids: list[str], running: list[str], seconds: float, pollers: int, streams: int,
-                 hold: float) -> dict:
+async def _drive(
+    base: str, ids: list[str], running: list[str], seconds: float, pollers: int, streams: int, hold: float
+) -> dict:
     until = time.monotonic() + seconds
     polls = {"latencies": [], "errors": 0, "error_kinds": []}
     events = {"opened": 0, "events": 0, "first_event": [], "errors": 0, "error_kinds": []}
@@ -132,15 +133,17 @@ def run(seconds: float, pollers: int, streams: int, workers: int, jobs: int, hol
     from tests.support.shapes import write_cube
     from tests.support.waiting import wait_until
 
-    job = {**TINY_JOB, "max_iterations": "1000000", "min_iterations": "1000000",
-           "time_budget": str(int(seconds + 30))}
+    job = {**TINY_JOB, "max_iterations": "1000000", "min_iterations": "1000000", "time_budget": str(int(seconds + 30))}
     with tempfile.TemporaryDirectory(prefix="load-") as tmp, Stack(Path(tmp), workers=workers, api=True) as stack:
         scan = write_cube(Path(tmp) / "cube.ply").read_bytes()
         with stack.api.client() as c:
             ids = [c.post("/v1/jobs", files={"file": ("cube.ply", scan)}, data=job).json()["id"] for _ in range(jobs)]
             for job_id in ids[:workers]:
-                wait_until(lambda job_id=job_id: c.get(f"/v1/jobs/{job_id}").json()["state"] == "training", 120,
-                           what="a job per worker to train")
+                wait_until(
+                    lambda job_id=job_id: c.get(f"/v1/jobs/{job_id}").json()["state"] == "training",
+                    120,
+                    what="a job per worker to train",
+                )
             before = _iteration(c, ids[0])
             report = asyncio.run(_drive(stack.api.url, ids, ids[:workers], seconds, pollers, streams, hold))
             report["training_iterations_during_load"] = _iteration(c, ids[0]) - before

@@ -35,7 +35,7 @@ class Stack:
         self._want_api = api
         self._overrides = overrides
 
-    def __enter__(self) -> "Stack":
+    def __enter__(self) -> Stack:
         self.redis.start()
         self.settings = fast_settings(self.root, self.redis.url, **self._overrides)
         logs = self.root / "logs"

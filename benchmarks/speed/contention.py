@@ -33,9 +33,20 @@ def child(iterations: int) -> dict:
     rng = np.random.default_rng(0)
     pts = rng.normal(size=(20000, 3))
     pts /= np.linalg.norm(pts, axis=1, keepdims=True)
-    cfg = TrainConfig(subset_size=2048, target_size=8192, batch_size=2, lr=1e-3, max_iterations=10**9,
-                      min_iterations=0, time_budget=1e9, eval_interval=10**9, patience=10,
-                      p_target=0.5, p_source=0.5, seed=0)
+    cfg = TrainConfig(
+        subset_size=2048,
+        target_size=8192,
+        batch_size=2,
+        lr=1e-3,
+        max_iterations=10**9,
+        min_iterations=0,
+        time_budget=1e9,
+        eval_interval=10**9,
+        patience=10,
+        p_target=0.5,
+        p_source=0.5,
+        seed=0,
+    )
     trainer = Trainer(pts, None, cfg, torch.device("cpu"))
     trainer.step()
     times = []
@@ -52,8 +63,11 @@ def _burn(stop_at: float) -> None:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(prog="python -m benchmarks.speed.contention", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        prog="python -m benchmarks.speed.contention",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--iterations", type=int, default=5)
     ap.add_argument("--load", type=int, default=0, help="busy processes to run beside the measurement")
@@ -65,12 +79,19 @@ def main() -> None:
     for b in burners:
         b.start()
     try:
-        print(f"subset 2048, target 8192, batch 2; {args.load} busy processes beside; load avg {os.getloadavg()[0]:.1f}")
+        print(
+            f"subset 2048, target 8192, batch 2; {args.load} busy processes beside; load avg {os.getloadavg()[0]:.1f}"
+        )
         for policy in ("ACTIVE", "PASSIVE"):
             env = dict(os.environ, OMP_WAIT_POLICY=policy)
-            out = subprocess.run([sys.executable, "-m", "benchmarks.speed.contention", "--child",
-                                  "--iterations", str(args.iterations)],
-                                 cwd=REPO, env=env, capture_output=True, text=True, check=True)
+            out = subprocess.run(
+                [sys.executable, "-m", "benchmarks.speed.contention", "--child", "--iterations", str(args.iterations)],
+                cwd=REPO,
+                env=env,
+                capture_output=True,
+                text=True,
+                check=True,
+            )
             r = json.loads(out.stdout.strip().splitlines()[-1])
             print(f"OMP_WAIT_POLICY={policy:7} threads={r['threads']} median {r['median_s']:.3f} s/iteration")
     finally:

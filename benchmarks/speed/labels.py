@@ -42,8 +42,10 @@ def main() -> None:
     from selfsample.sampling import SubsetSampler
 
     print(f"cores available: {len(os.sched_getaffinity(0))}")
-    print(f"{'points':>9} {'normals':>9} {'sharpness':>10} {'sharp labels':>13} "
-          f"{'density':>9} {'sparse labels':>14} {'sample 1 pair':>14}")
+    print(
+        f"{'points':>9} {'normals':>9} {'sharpness':>10} {'sharp labels':>13} "
+        f"{'density':>9} {'sparse labels':>14} {'sample 1 pair':>14}"
+    )
     for n in args.sizes:
         points = cube_surface(n)
         t_normals, normals = timed(estimate_normals, points, args.k)
@@ -55,10 +57,14 @@ def main() -> None:
         sampler = SubsetSampler(sharp, m, 0.85, 0.2, np.random.default_rng(0))
         repeats = 200
         t_sample, _ = timed(lambda sampler=sampler, repeats=repeats: [sampler.sample() for _ in range(repeats)])
-        print(f"{n:>9} {t_normals:>8.2f}s {t_sharp:>9.2f}s {t_sharp_labels:>12.2f}s "
-              f"{t_density:>8.2f}s {t_sparse_labels:>13.2f}s {1000 * t_sample / repeats:>11.2f}ms")
-    print("sharpness reuses the given normals; 'sharp labels' and 'sparse labels' are the full "
-          "label_points runs the pipeline makes; sampling: subsets of 4096, p_T/p_S = 0.85/0.2")
+        print(
+            f"{n:>9} {t_normals:>8.2f}s {t_sharp:>9.2f}s {t_sharp_labels:>12.2f}s "
+            f"{t_density:>8.2f}s {t_sparse_labels:>13.2f}s {1000 * t_sample / repeats:>11.2f}ms"
+        )
+    print(
+        "sharpness reuses the given normals; 'sharp labels' and 'sparse labels' are the full "
+        "label_points runs the pipeline makes; sampling: subsets of 4096, p_T/p_S = 0.85/0.2"
+    )
 
 
 if __name__ == "__main__":

@@ -55,11 +55,24 @@ def measure(device: str, size: int, iterations: int, batch: int, threads: int | 
     rng = np.random.default_rng(0)
     n = 5 * size + 16
     pts = rng.normal(size=(n, 3))
-    pts /= np.linalg.norm(pts, axis=1, keepdims=True)          # a unit sphere
+    pts /= np.linalg.norm(pts, axis=1, keepdims=True)  # a unit sphere
     labels = rng.random(n) < 0.3
-    cfg = TrainConfig(subset_size=size, batch_size=batch, lr=1e-3, max_iterations=10**9, min_iterations=0,
-                      time_budget=1e9, eval_interval=10**9, patience=10, p_target=0.85, p_source=0.2, seed=0,
-                      target_size=4 * size, lr_schedule="constant", **engine_settings(engine, device))
+    cfg = TrainConfig(
+        subset_size=size,
+        batch_size=batch,
+        lr=1e-3,
+        max_iterations=10**9,
+        min_iterations=0,
+        time_budget=1e9,
+        eval_interval=10**9,
+        patience=10,
+        p_target=0.85,
+        p_source=0.2,
+        seed=0,
+        target_size=4 * size,
+        lr_schedule="constant",
+        **engine_settings(engine, device),
+    )
     trainer = Trainer(pts, labels, cfg, torch.device(device))
     for _ in range(2):
         trainer.step()
@@ -72,17 +85,39 @@ def measure(device: str, size: int, iterations: int, batch: int, threads: int | 
     if device == "cuda":
         torch.cuda.synchronize()
     seconds = time.perf_counter() - start
-    peak = (torch.cuda.max_memory_allocated() if device == "cuda"
-            else resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024)
-    return {"engine": engine, "device": device, "subset": size, "batch": batch, "it_per_s": iterations / seconds,
-            "point_it_per_s": batch * size * iterations / seconds,
-            "ms_per_it": 1000 * seconds / iterations, "peak_mib": peak / 2**20,
-            "threads": torch.get_num_threads()}
+    peak = (
+        torch.cuda.max_memory_allocated()
+        if device == "cuda"
+        else resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    )
+    return {
+        "engine": engine,
+        "device": device,
+        "subset": size,
+        "batch": batch,
+        "it_per_s": iterations / seconds,
+        "point_it_per_s": batch * size * iterations / seconds,
+        "ms_per_it": 1000 * seconds / iterations,
+        "peak_mib": peak / 2**20,
+        "threads": torch.get_num_threads(),
+    }
 
 
 def run_child(device: str, size: int, iterations: int, batch: int, threads: int | None, engine: str) -> dict:
-    cmd = [sys.executable, "-m", "benchmarks.speed.training", "--child", device, str(size),
-           "--iterations", str(iterations), "--batch", str(batch), "--engine", engine]
+    cmd = [
+        sys.executable,
+        "-m",
+        "benchmarks.speed.training",
+        "--child",
+        device,
+        str(size),
+        "--iterations",
+        str(iterations),
+        "--batch",
+        str(batch),
+        "--engine",
+        engine,
+    ]
     if threads:
         cmd += ["--threads", str(threads)]
     out = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, check=True)
@@ -101,15 +136,20 @@ def time_to_stop(budget: float, device: str) -> None:
     start = time.perf_counter()
     result = consolidate(cloud, JobParams(mode="sharp", time_budget=budget, device=device))
     total = time.perf_counter() - start
-    print(f"anchor.xyz ({len(cloud.points)} points, sharp, budget {budget:.0f} s, {result.device}): "
-          f"stop reason {result.stop_reason.value} after {result.iterations} iterations, "
-          f"training {result.train_seconds:.1f} s, total with labels and synthesis {total:.1f} s, "
-          f"{len(result.points)} points out")
+    print(
+        f"anchor.xyz ({len(cloud.points)} points, sharp, budget {budget:.0f} s, {result.device}): "
+        f"stop reason {result.stop_reason.value} after {result.iterations} iterations, "
+        f"training {result.train_seconds:.1f} s, total with labels and synthesis {total:.1f} s, "
+        f"{len(result.points)} points out"
+    )
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(prog="python -m benchmarks.speed.training", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        prog="python -m benchmarks.speed.training",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     ap.add_argument("--child", nargs=2, metavar=("DEVICE", "SIZE"), help=argparse.SUPPRESS)
     ap.add_argument("--sizes", default="2048,4096,8192,16384")
     ap.add_argument("--iterations", type=int, default=10)
@@ -129,15 +169,20 @@ def main() -> None:
 
     devices = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
     print(f"load average {os.getloadavg()[0]:.2f}")
-    print(f"{'engine':6} {'device':6} {'subset':>7} {'batch':>5} {'threads':>7} {'it/s':>8} {'ms/it':>8} "
-          f"{'point-it/s':>10} {'peak MiB':>9}")
+    print(
+        f"{'engine':6} {'device':6} {'subset':>7} {'batch':>5} {'threads':>7} {'it/s':>8} {'ms/it':>8} "
+        f"{'point-it/s':>10} {'peak MiB':>9}"
+    )
     for device in devices:
         for size in (int(s) for s in args.sizes.split(",")):
             for engine in args.engines.split(","):
                 r = run_child(device, size, args.iterations, args.batch, args.threads, engine)
-                print(f"{r['engine']:6} {r['device']:6} {r['subset']:7d} {r['batch']:5d} {r['threads']:7d} "
-                      f"{r['it_per_s']:8.2f} {r['ms_per_it']:8.1f} {r['point_it_per_s']:10.0f} "
-                      f"{r['peak_mib']:9.0f}", flush=True)
+                print(
+                    f"{r['engine']:6} {r['device']:6} {r['subset']:7d} {r['batch']:5d} {r['threads']:7d} "
+                    f"{r['it_per_s']:8.2f} {r['ms_per_it']:8.1f} {r['point_it_per_s']:10.0f} "
+                    f"{r['peak_mib']:9.0f}",
+                    flush=True,
+                )
     if args.anchor:
         for device in devices:
             time_to_stop(args.budget, device)

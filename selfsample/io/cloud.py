@@ -6,8 +6,8 @@ same points are accepted or refused with the same message.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
@@ -63,9 +63,7 @@ def check_finite(name: str, points: np.ndarray, where: Callable[[int], str]) -> 
     if not finite.all():
         bad = int(np.flatnonzero(~finite)[0])
         count = int((~finite).sum())
-        raise ScanError(
-            f"{name}: {count} point(s) have NaN or infinite coordinates (first at {where(bad)})"
-        )
+        raise ScanError(f"{name}: {count} point(s) have NaN or infinite coordinates (first at {where(bad)})")
 
 
 def as_xyz_array(what: str, values: np.ndarray) -> np.ndarray:

@@ -78,14 +78,14 @@ def _ply_header(path: Path) -> tuple[plyfile.PlyData, int]:
         raise ScanError(
             f"{path.name}: not a readable PLY file (no end_header in its first {_HEADER_LIMIT // 1024} KiB)"
         )
-    stream = io.BytesIO(head)
+    buffer = io.BytesIO(head)
     try:
-        header = plyfile.PlyData._parse_header(stream)
+        header = plyfile.PlyData._parse_header(buffer)
     except plyfile.PlyParseError as exc:
         raise ScanError(f"{path.name}: not a readable PLY file ({_ply_reason(exc)})") from None
     except (ValueError, TypeError, UnicodeDecodeError, IndexError, MemoryError) as exc:
         raise ScanError(f"{path.name}: not a readable PLY file (bad header: {exc})") from None
-    return header, stream.tell()
+    return header, buffer.tell()
 
 
 def _check_declared_sizes(
@@ -173,8 +173,9 @@ def _ply_normals(vertex: plyfile.PlyElement) -> np.ndarray | None:
 # --------------------------------------------------------------------------- writing
 
 
-def write_ply(path: Path, points: np.ndarray, normals: np.ndarray | None,
-              extra: dict[str, np.ndarray], ascii: bool) -> None:
+def write_ply(
+    path: Path, points: np.ndarray, normals: np.ndarray | None, extra: dict[str, np.ndarray], ascii: bool
+) -> None:
     """Write checked arrays atomically: binary little endian unless ``ascii``, coordinates as doubles."""
     ply = _ply_data(path.name, points, normals, extra, ascii)
     atomic_write(path, lambda handle: ply.write(handle))

@@ -9,8 +9,8 @@ semicolons -- and, when numpy refuses a file, names the first bad line.
 from __future__ import annotations
 
 import warnings
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Iterator
 
 import numpy as np
 
@@ -47,9 +47,7 @@ def read_xyz(path: Path, max_points: int | None) -> PointCloud:
     if max_points is not None and table.shape[0] > max_points:
         raise ScanError(f"{path.name}: more than the maximum of {max_points} points")
     if table.shape[1] < 3:
-        raise ScanError(
-            f"{path.name}: each row needs at least 3 numbers (x y z), found {table.shape[1]}"
-        )
+        raise ScanError(f"{path.name}: each row needs at least 3 numbers (x y z), found {table.shape[1]}")
     points = np.ascontiguousarray(table[:, :3])
     check_finite(path.name, points, lambda i: f"line {_xyz_line_of_row(path, header_line, delimiter, i)}")
     return PointCloud(points=points, normals=_xyz_normals(table))
@@ -172,8 +170,7 @@ def _diagnose_xyz(path: Path, header_line: int | None, delimiter: str | None) ->
             columns = len(tokens)
         elif len(tokens) != columns:
             return (
-                f"{path.name}: line {number + 1} has {len(tokens)} values but earlier rows have "
-                f"{columns} (ragged rows)"
+                f"{path.name}: line {number + 1} has {len(tokens)} values but earlier rows have {columns} (ragged rows)"
             )
     return f"{path.name}: not a readable XYZ file"
 

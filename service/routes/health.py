@@ -16,12 +16,11 @@ from prometheus_client import CONTENT_TYPE_LATEST
 
 import selfsample
 from selfsample.io import FORMATS
-from worker import queue as jobqueue
-from worker.storage import probe_writable
-
 from service.auth import require_api_key
 from service.context import ServicesDep
 from service.schemas import AUTH, Info, Ready
+from worker import queue as jobqueue
+from worker.storage import probe_writable
 
 router = APIRouter(tags=["health"])
 

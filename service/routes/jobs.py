@@ -17,16 +17,9 @@ from fastapi import APIRouter, Depends, Header, HTTPException, Query, Request, R
 from sse_starlette.sse import EventSourceResponse
 from starlette.concurrency import run_in_threadpool
 
-from worker import queue as jobqueue
-from worker.keys import CURVE, LABELS, PREVIEW_INPUT, PREVIEW_RESULT, job_key, job_prefix, result_name
-from worker.records import ACTIVE_STATES, JobRecord, JobState
-from worker import submission, webhooks
-from worker.submission import IdempotencyConflict, IdempotencyPending, QueueFull, SubmissionRefused, Submitted
-
 from service.auth import CallerDep, require_api_key
 from service.context import Services, ServicesDep
 from service.downloads import DOWNLOAD_RESPONSES, file_download
-from service.tenancy import job_access, list_owner, no_such_job
 from service.events import job_events
 from service.schemas import (
     AUTH,
@@ -39,7 +32,13 @@ from service.schemas import (
     job_view,
     upload_body,
 )
+from service.tenancy import job_access, list_owner, no_such_job
 from service.uploads import CheckedUpload, UploadRejected, check_upload, receive_upload
+from worker import queue as jobqueue
+from worker import submission, webhooks
+from worker.keys import CURVE, LABELS, PREVIEW_INPUT, PREVIEW_RESULT, job_key, job_prefix, result_name
+from worker.records import ACTIVE_STATES, JobRecord, JobState
+from worker.submission import IdempotencyConflict, IdempotencyPending, QueueFull, SubmissionRefused, Submitted
 
 # job_access: another key's job is 404, as one that never existed (service/tenancy.py)
 router = APIRouter(prefix="/v1", tags=["jobs"], dependencies=[Depends(require_api_key), Depends(job_access)])
@@ -166,12 +165,21 @@ def list_jobs(
     owner = list_owner(caller)
     records, total = svc.records.list(state, offset=offset, limit=limit, owner=owner)
     nxt = offset + limit if offset + limit < total else None
-    return JobList(items=[job_view(r) for r in records], total=total, offset=offset, limit=limit, next_offset=nxt,
-                   scope="own" if owner else "all")
+    return JobList(
+        items=[job_view(r) for r in records],
+        total=total,
+        offset=offset,
+        limit=limit,
+        next_offset=nxt,
+        scope="own" if owner else "all",
+    )
 
 
-@router.get("/jobs/{job_id}", response_model=JobView,
-            responses={200: {"headers": {"Retry-After": RETRY_AFTER}}, **AUTH, **FOUND})
+@router.get(
+    "/jobs/{job_id}",
+    response_model=JobView,
+    responses={200: {"headers": {"Retry-After": RETRY_AFTER}}, **AUTH, **FOUND},
+)
 def get_job(response: Response, job_id: str, svc: ServicesDep) -> JobView:
     """State, progress, parameters, input and result summaries, and the error if it failed."""
     record = _get(svc, job_id)
@@ -186,8 +194,12 @@ def get_job(response: Response, job_id: str, svc: ServicesDep) -> JobView:
 def job_event_stream(
     job_id: str,
     svc: ServicesDep,
-    last_event_id: str | None = Header(None, alias="Last-Event-ID", max_length=40,
-                                       description="resume after this event (browsers send it on reconnect)"),
+    last_event_id: str | None = Header(
+        None,
+        alias="Last-Event-ID",
+        max_length=40,
+        description="resume after this event (browsers send it on reconnect)",
+    ),
 ) -> EventSourceResponse:
     """The job's changes as Server-Sent Events: ``state`` and ``progress``, then ``end``."""
     _get(svc, job_id)
@@ -216,8 +228,11 @@ ARTIFACT_FILES = {  # the stored file, its media type, the download's name (afte
 
 @router.get(
     "/jobs/{job_id}/result",
-    responses={**ERRORS, **DOWNLOAD_RESPONSES,
-               200: {"content": {"application/octet-stream": {}}, "description": "the cloud"}},
+    responses={
+        **ERRORS,
+        **DOWNLOAD_RESPONSES,
+        200: {"content": {"application/octet-stream": {}}, "description": "the cloud"},
+    },
 )
 def download_result(
     request: Request, job_id: str, svc: ServicesDep, format: Literal["ply", "xyz"] = Query("ply")
@@ -225,13 +240,18 @@ def download_result(
     """The consolidated cloud (PLY binary with oriented normals, or XYZ text); 409 until it succeeded.
     ``ETag`` is its SHA-256; ``Range`` and ``If-None-Match`` are honoured (see service/downloads.py)."""
     record = _finished(_get(svc, job_id))
-    return _stream(request, svc, record, result_name(format), "application/octet-stream", f"{_stem(record)}-consolidated.{format}")
+    return _stream(
+        request, svc, record, result_name(format), "application/octet-stream", f"{_stem(record)}-consolidated.{format}"
+    )
 
 
 @router.get(
     "/jobs/{job_id}/artifacts/{name}",
-    responses={**ERRORS, **DOWNLOAD_RESPONSES,
-               200: {"content": {"application/octet-stream": {}, "application/json": {}}}},
+    responses={
+        **ERRORS,
+        **DOWNLOAD_RESPONSES,
+        200: {"content": {"application/octet-stream": {}, "application/json": {}}},
+    },
 )
 def download_artifact(request: Request, job_id: str, name: Artifact, svc: ServicesDep) -> Response:
     """``labels``: the input with a per-point ``label`` (PLY); ``curve``: loss and novelty per
@@ -259,8 +279,9 @@ def _stem(record: JobRecord) -> str:
 
 def _stream(request: Request, svc: Services, record: JobRecord, name: str, media: str, download: str) -> Response:
     sha256 = ((record.result or {}).get("files", {}).get(name) or {}).get("sha256")
-    return file_download(request, svc.storage, job_key(record.id, name), sha256=sha256, media_type=media,
-                         filename=download)
+    return file_download(
+        request, svc.storage, job_key(record.id, name), sha256=sha256, media_type=media, filename=download
+    )
 
 
 # -- change -------------------------------------------------------------------

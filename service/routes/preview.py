@@ -36,15 +36,13 @@ from fastapi import APIRouter, Depends, HTTPException, Query, Response
 from scipy.spatial import cKDTree
 
 from selfsample.io import ScanError, read_scan
-
-from worker.keys import LABELS, PREVIEW_INPUT, PREVIEW_POINTS, PREVIEW_RESULT, job_key
-from worker.records import JobRecord, JobState
-from worker.storage import Storage
-
 from service.auth import require_api_key
 from service.context import ServicesDep
 from service.schemas import AUTH
 from service.tenancy import job_access, no_such_job
+from worker.keys import LABELS, PREVIEW_INPUT, PREVIEW_POINTS, PREVIEW_RESULT, job_key
+from worker.records import JobRecord, JobState
+from worker.storage import Storage
 
 MAX_PREVIEW_POINTS = PREVIEW_POINTS
 """The most points one preview holds, whatever the client asks for."""

@@ -23,10 +23,12 @@ def imported_modules(path) -> set[str]:
 
 
 def test_support_loads_without_pytest_a_conftest_or_benchmarks():
-    code = ("import importlib, json, sys\n"
-            f"for m in {SUPPORT_MODULES!r}: importlib.import_module('tests.support.' + m)\n"
-            "print(json.dumps(sorted(m for m in sys.modules if m.split('.')[0] in ('pytest', '_pytest', 'benchmarks')"
-            " or m.endswith('conftest'))))")
+    code = (
+        "import importlib, json, sys\n"
+        f"for m in {SUPPORT_MODULES!r}: importlib.import_module('tests.support.' + m)\n"
+        "print(json.dumps(sorted(m for m in sys.modules if m.split('.')[0] in ('pytest', '_pytest', 'benchmarks')"
+        " or m.endswith('conftest'))))"
+    )
     done = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     assert json.loads(done.stdout) == []

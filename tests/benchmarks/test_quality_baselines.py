@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from benchmarks.quality import baselines, metrics as m
+from benchmarks.quality import baselines
+from benchmarks.quality import metrics as m
 from benchmarks.quality.cases import Case
 from benchmarks.quality.methods import METHODS, RunSettings
 
@@ -50,7 +51,17 @@ def test_outlier_removal_drops_far_points_and_keeps_the_surface(noisy_box):
 
 
 def test_ear_is_not_run_on_denoise_cases():
-    case = Case(name="d", kind="denoise", mode="denoise", points=np.zeros((10, 3)), mesh=None,
-                noise_sigma=0.0, has_outliers=False, target_points=10, description="", seed=0)
+    case = Case(
+        name="d",
+        kind="denoise",
+        mode="denoise",
+        points=np.zeros((10, 3)),
+        mesh=None,
+        noise_sigma=0.0,
+        has_outliers=False,
+        target_points=10,
+        description="",
+        seed=0,
+    )
     assert "not run on denoise" in METHODS["ear"].skip_reason(case)
     assert METHODS["input"].run(case, RunSettings()).points.shape == (10, 3)

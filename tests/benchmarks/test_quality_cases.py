@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from benchmarks.quality import cases, metrics as m
+from benchmarks.quality import cases
+from benchmarks.quality import metrics as m
 from benchmarks.quality.evaluate import build_truth
 
 

@@ -24,8 +24,13 @@ REPO = Path(__file__).resolve().parents[2]
 
 def cli(*args: str) -> subprocess.CompletedProcess:
     """The real command line; cases of 2000 points keep each run to seconds."""
-    return subprocess.run([sys.executable, "-m", "benchmarks.quality", "--points", "2000", *args], cwd=REPO,
-                          capture_output=True, text=True, timeout=300)
+    return subprocess.run(
+        [sys.executable, "-m", "benchmarks.quality", "--points", "2000", *args],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -79,9 +84,27 @@ def test_report_only_rebuilds_from_saved_results_and_a_partial_run_keeps_old_row
 def test_rows_of_a_case_built_at_another_size_are_dropped(first_run, box_data, tmp_path):
     out = tmp_path / "out"
     shutil.copytree(first_run[0], out)
-    done = subprocess.run([sys.executable, "-m", "benchmarks.quality", "--points", "1000", "--out", str(out),
-                           "--data", str(box_data), "--cases", "sharp", "--methods", "jet"],
-                          cwd=REPO, capture_output=True, text=True, timeout=300)
+    done = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "benchmarks.quality",
+            "--points",
+            "1000",
+            "--out",
+            str(out),
+            "--data",
+            str(box_data),
+            "--cases",
+            "sharp",
+            "--methods",
+            "jet",
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert done.returncode == 0, done.stderr
     assert "earlier rows are dropped" in done.stderr
     results = json.loads((out / "results.json").read_text())
@@ -89,13 +112,16 @@ def test_rows_of_a_case_built_at_another_size_are_dropped(first_run, box_data, t
     assert results["cases"]["sharp"]["n"] == 1000
 
 
-@pytest.mark.parametrize("args, message", [
-    (("--cases", "sharpish"), "unknown case sharpish"),
-    (("--methods", "input,magic"), "unknown method magic"),
-    (("--budget", "0"), "--budget must be positive"),
-    (("--param", "lr"), "expected KEY=VALUE"),
-    (("--points", "10"), "at least 500"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (("--cases", "sharpish"), "unknown case sharpish"),
+        (("--methods", "input,magic"), "unknown method magic"),
+        (("--budget", "0"), "--budget must be positive"),
+        (("--param", "lr"), "expected KEY=VALUE"),
+        (("--points", "10"), "at least 500"),
+    ],
+)
 def test_bad_options_exit_with_a_message_not_a_traceback(tmp_path, capsys, args, message):
     with pytest.raises(SystemExit) as exit_:
         main(["--out", str(tmp_path / "out"), *args])

@@ -15,8 +15,18 @@ pytestmark = pytest.mark.skipif(engine_missing() is not None, reason=str(engine_
 def test_ours_returns_the_target_size_in_the_case_frame_and_reports_its_run():
     mesh = trimesh.creation.box(extents=(1.0, 0.6, 0.4))
     pts, _ = trimesh.sample.sample_surface(mesh, 1500, seed=0)
-    case = Case(name="tiny", kind="sharp", mode="sharp", points=np.asarray(pts), mesh=mesh,
-                noise_sigma=0.0, has_outliers=False, target_points=1800, description="box", seed=0)
+    case = Case(
+        name="tiny",
+        kind="sharp",
+        mode="sharp",
+        points=np.asarray(pts),
+        mesh=mesh,
+        noise_sigma=0.0,
+        has_outliers=False,
+        target_points=1800,
+        description="box",
+        seed=0,
+    )
     settings = RunSettings(budget=5.0, overrides={"max_iterations": 10, "min_iterations": 0, "eval_interval": 5})
     out = METHODS["ours"].run(case, settings)
     assert out.points.shape == (1800, 3)

@@ -16,9 +16,9 @@ from __future__ import annotations
 import io
 import os
 import shutil
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterator
 
 import httpx
 import numpy as np
@@ -63,7 +63,9 @@ def browser():
         from playwright.sync_api import sync_playwright
     except ImportError:
         sync_playwright = None
-    missing = "the playwright package" if sync_playwright is None else "Chromium (/usr/bin/chromium)" if exe is None else None
+    missing = (
+        "the playwright package" if sync_playwright is None else "Chromium (/usr/bin/chromium)" if exe is None else None
+    )
     if missing:
         if _browser_required():
             pytest.fail(f"browser tests need {missing}: apt-get install chromium; pip install playwright")
@@ -141,8 +143,14 @@ def watch_csp(pg) -> list[str]:
     """The page's Content-Security-Policy violations, as they happen (call before goto)."""
     violations: list[str] = []
     pg.add_init_script(REPORT_CSP_VIOLATIONS)
-    pg.on("console", lambda m: m.type == "error" and (
-        "Content Security Policy" in m.text or "CSP violation" in m.text) and violations.append(m.text))
+    pg.on(
+        "console",
+        lambda m: (
+            m.type == "error"
+            and ("Content Security Policy" in m.text or "CSP violation" in m.text)
+            and violations.append(m.text)
+        ),
+    )
     return violations
 
 

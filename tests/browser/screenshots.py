@@ -56,9 +56,7 @@ def save_png(png: bytes, path: Path) -> int:
     img = Image.open(io.BytesIO(png)).convert("RGB")
     for colours in (256, 128, 64):
         buf = io.BytesIO()
-        img.quantize(colours, method=Image.Quantize.MEDIANCUT, dither=Image.Dither.NONE).save(
-            buf, "PNG", optimize=True
-        )
+        img.quantize(colours, method=Image.Quantize.MEDIANCUT, dither=Image.Dither.NONE).save(buf, "PNG", optimize=True)
         if buf.tell() < MAX_BYTES:
             break
     path.write_bytes(buf.getvalue())
@@ -83,24 +81,50 @@ def main() -> None:
             api = serve_app(settings)
             with api.client(API_KEY) as client:
                 fandisk = sample_mesh(args.data / "fandisk.obj", 8000, tmp / "fandisk.ply")
-                done = submit(client, fandisk, mode="sharp", points="32000", max_iterations="400",
-                              eval_interval="20", min_iterations="100", time_budget="150",
-                              label="station 2 · fandisk test part", device="cpu")
+                done = submit(
+                    client,
+                    fandisk,
+                    mode="sharp",
+                    points="32000",
+                    max_iterations="400",
+                    eval_interval="20",
+                    min_iterations="100",
+                    time_budget="150",
+                    label="station 2 · fandisk test part",
+                    device="cpu",
+                )
                 wait_for_state(client, done, {"succeeded", "failed"}, timeout=600)
                 anchor = args.data / "anchor.xyz"
-                canceled = submit(client, anchor, mode="sparse", time_budget="3000",
-                                  max_iterations="100000", label="operator canceled", device="cpu")
+                canceled = submit(
+                    client,
+                    anchor,
+                    mode="sparse",
+                    time_budget="3000",
+                    max_iterations="100000",
+                    label="operator canceled",
+                    device="cpu",
+                )
                 wait_for_state(client, canceled, {"training"}, timeout=300)
                 # a job whose input vanished from storage while it waited: a real failure
-                failed = submit(client, fandisk, max_iterations="10", min_iterations="0", label="input lost from storage")
+                failed = submit(
+                    client, fandisk, max_iterations="10", min_iterations="0", label="input lost from storage"
+                )
                 (Path(settings.storage_url) / "jobs" / failed / "input.ply").unlink()
                 client.post(f"/v1/jobs/{canceled}/cancel")
                 wait_for_state(client, canceled, {"canceled"}, timeout=300)
                 wait_for_state(client, failed, {"failed", "succeeded"}, timeout=300)
-                running = submit(client, anchor, mode="sparse", time_budget="3000",
-                                 max_iterations="5000", label="station 1 · nightly scan", device="cpu")
-                queued = submit(client, fandisk, mode="denoise", time_budget="600",
-                                label="waiting for a worker", device="cpu")
+                running = submit(
+                    client,
+                    anchor,
+                    mode="sparse",
+                    time_budget="3000",
+                    max_iterations="5000",
+                    label="station 1 · nightly scan",
+                    device="cpu",
+                )
+                queued = submit(
+                    client, fandisk, mode="denoise", time_budget="600", label="waiting for a worker", device="cpu"
+                )
                 wait_for_state(client, running, {"training"}, timeout=300)
                 time.sleep(8)  # some iterations, so the bar has moved
 

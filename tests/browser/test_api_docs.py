@@ -76,7 +76,9 @@ def test_swagger_ui_try_it_out_reaches_the_api_under_its_csp(offline_page, docs_
     health.locator(".opblock-summary").click()
     health.get_by_role("button", name="Try it out").click()
     health.get_by_role("button", name="Execute").click()
-    expect(health.locator(".live-responses-table tr.response .response-col_status").first).to_have_text("200", timeout=15_000)
+    expect(health.locator(".live-responses-table tr.response .response-col_status").first).to_have_text(
+        "200", timeout=15_000
+    )
     expect(health.locator(".live-responses-table")).to_contain_text('"status": "ok"')
 
 

@@ -63,9 +63,7 @@ def test_job_submitted_through_the_form_is_followed_live_to_succeeded(page, dash
 
     page.wait_for_url(re.compile(r"#/jobs/[0-9a-f]+$"))
     job_id = page.url.rsplit("/", 1)[-1]
-    expect(page.locator("#job-state-slot .badge")).to_have_attribute(
-        "data-state", "succeeded", timeout=JOB_TIMEOUT_MS
-    )
+    expect(page.locator("#job-state-slot .badge")).to_have_attribute("data-state", "succeeded", timeout=JOB_TIMEOUT_MS)
     job = dashboard.client.get(f"/v1/jobs/{job_id}").json()
     assert job["label"] == "submitted-by-form"
     assert job["params"]["max_iterations"] == int(TINY_JOB["max_iterations"])

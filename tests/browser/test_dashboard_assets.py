@@ -31,8 +31,12 @@ def test_params_description_lists_every_job_parameter_with_its_default(dashboard
 def test_page_and_modules_are_served_and_revalidated(dashboard):
     page = dashboard.client.get("/")
     assert page.status_code == 200 and "text/html" in page.headers["content-type"]
-    for path in ("/static/js/app.js", "/static/vendor/three/three.module.js",
-                 "/static/vendor/three/addons/controls/OrbitControls.js", "/static/vendor/three/LICENSE"):
+    for path in (
+        "/static/js/app.js",
+        "/static/vendor/three/three.module.js",
+        "/static/vendor/three/addons/controls/OrbitControls.js",
+        "/static/vendor/three/LICENSE",
+    ):
         resp = dashboard.client.get(path)
         assert resp.status_code == 200, path
         assert resp.headers["cache-control"] == "no-cache", path
@@ -49,8 +53,9 @@ def test_dashboard_requests_nothing_outside_the_service(page, dashboard, succeed
     page.goto(dashboard.url + f"#/jobs/{succeeded_job['id']}")
     expect(page.locator("#viewer-result[data-loaded='1']")).to_be_attached(timeout=60_000)
     assert any(u.endswith("/static/vendor/three/three.module.js") for u in requested)
-    foreign = [u for u in requested if urlparse(u).scheme in ("http", "https", "ws", "wss")
-               and urlparse(u).netloc != origin]
+    foreign = [
+        u for u in requested if urlparse(u).scheme in ("http", "https", "ws", "wss") and urlparse(u).netloc != origin
+    ]
     assert foreign == []
 
 

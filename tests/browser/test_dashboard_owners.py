@@ -20,8 +20,14 @@ STATION, OTHER_STATION, OPERATOR = "station-key", "other-station-key", "operator
 def live(redis_server, tmp_path_factory):
     """The API with no worker: submitted jobs stay queued, which is all a list needs."""
     tmp = tmp_path_factory.mktemp("owners")
-    settings = fast_settings(tmp, redis_server.url, redis_prefix="owners", queue_name="owners",
-                             api_keys=f"{STATION},{OTHER_STATION}", admin_keys=OPERATOR)
+    settings = fast_settings(
+        tmp,
+        redis_server.url,
+        redis_prefix="owners",
+        queue_name="owners",
+        api_keys=f"{STATION},{OTHER_STATION}",
+        admin_keys=OPERATOR,
+    )
     api = serve_app(settings)
     scan = write_cube(tmp / "cube.ply").read_bytes()
     for key, name in ((STATION, "mine.ply"), (OTHER_STATION, "theirs.ply")):

@@ -13,8 +13,9 @@ from tests.support.shapes import cube_surface
 
 
 def selfsample(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "selfsample.cli", *args],
-                          capture_output=True, text=True, timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-m", "selfsample.cli", *args], capture_output=True, text=True, timeout=timeout
+    )
 
 
 @pytest.fixture
@@ -26,8 +27,20 @@ def cube_xyz(tmp_path):
 
 def test_consolidate_writes_the_requested_number_of_points_with_normals(tmp_path, cube_xyz):
     out = tmp_path / "out.ply"
-    r = selfsample("consolidate", str(cube_xyz), "-o", str(out), "--max-iterations", "30",
-                   "--min-iterations", "0", "--points", "2500", "--seed", "1")
+    r = selfsample(
+        "consolidate",
+        str(cube_xyz),
+        "-o",
+        str(out),
+        "--max-iterations",
+        "30",
+        "--min-iterations",
+        "0",
+        "--points",
+        "2500",
+        "--seed",
+        "1",
+    )
     assert r.returncode == 0, r.stderr
     vertex = plyfile.PlyData.read(str(out))["vertex"]
     assert vertex.count == 2500
@@ -38,8 +51,20 @@ def test_consolidate_writes_the_requested_number_of_points_with_normals(tmp_path
 
 def test_consolidate_to_xyz_follows_the_output_extension(tmp_path, cube_xyz):
     out = tmp_path / "out.xyz"
-    r = selfsample("consolidate", str(cube_xyz), "-o", str(out), "--max-iterations", "10",
-                   "--min-iterations", "0", "--points", "700", "--mode", "denoise")
+    r = selfsample(
+        "consolidate",
+        str(cube_xyz),
+        "-o",
+        str(out),
+        "--max-iterations",
+        "10",
+        "--min-iterations",
+        "0",
+        "--points",
+        "700",
+        "--mode",
+        "denoise",
+    )
     assert r.returncode == 0, r.stderr
     assert np.loadtxt(out).shape == (700, 6)
 
@@ -114,6 +139,18 @@ def test_max_iterations_alone_lowers_the_default_floor_of_the_stop_criterion(tmp
 
 def test_a_boolean_that_is_on_by_default_can_be_turned_off(tmp_path, cube_xyz):
     out = tmp_path / "o.ply"
-    r = selfsample("consolidate", str(cube_xyz), "-o", str(out), "--max-iterations", "5", "--points", "600",
-                   "--no-remove-strays", "--no-remove-outliers", "--post-filter", "none")
+    r = selfsample(
+        "consolidate",
+        str(cube_xyz),
+        "-o",
+        str(out),
+        "--max-iterations",
+        "5",
+        "--points",
+        "600",
+        "--no-remove-strays",
+        "--no-remove-outliers",
+        "--post-filter",
+        "none",
+    )
     assert r.returncode == 0, r.stderr

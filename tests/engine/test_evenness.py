@@ -10,7 +10,7 @@ def graded_sphere(n: int, ratio: float, seed: int = 0) -> np.ndarray:
     rng = np.random.default_rng(seed)
     p = rng.normal(size=(n * 6, 3))
     p /= np.linalg.norm(p, axis=1, keepdims=True)
-    w = 1 + (ratio - 1) * (p[:, 0] + 1) / 2                   # density rises `ratio`x along x
+    w = 1 + (ratio - 1) * (p[:, 0] + 1) / 2  # density rises `ratio`x along x
     return p[rng.choice(len(p), n, replace=False, p=w / w.sum())]
 
 

@@ -37,6 +37,5 @@ def test_without_a_budget_only_iterations_count():
 
 
 def test_the_event_carries_its_share_and_budget_into_its_dict():
-    d = ProgressEvent(stage=Stage.training, iteration=3, max_iterations=10, time_budget=60.0,
-                      fraction=0.5).to_dict()
+    d = ProgressEvent(stage=Stage.training, iteration=3, max_iterations=10, time_budget=60.0, fraction=0.5).to_dict()
     assert d["fraction"] == 0.5 and d["time_budget"] == 60.0 and d["stage"] == "training"

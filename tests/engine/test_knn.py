@@ -27,7 +27,7 @@ def test_gather_keeps_gradient_through_the_gathered_points():
     out = gather(pts, idx)
     out.sum().backward()
     assert out.shape == (1, 2, 2, 3)
-    assert pts.grad[0, 1].sum() == pytest.approx(9.0)   # picked 3 times x 3 coords
+    assert pts.grad[0, 1].sum() == pytest.approx(9.0)  # picked 3 times x 3 coords
     assert pts.grad[0, 2].abs().sum() == 0
 
 

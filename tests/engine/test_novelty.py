@@ -25,7 +25,7 @@ def test_stops_on_a_plateau_after_patience_evaluations():
     series = [(1.0 / (i + 1), 0.1 * i) for i in range(5)] + [(0.2, 0.4)] * 10
     verdicts = feed(crit, series)
     first_stop = verdicts.index(Verdict.stop)
-    assert first_stop == 5 + 4 - 1          # the 4th stale evaluation after the last gain
+    assert first_stop == 5 + 4 - 1  # the 4th stale evaluation after the last gain
 
 
 def test_never_stops_before_min_iterations():
@@ -38,8 +38,15 @@ def test_never_stops_before_min_iterations():
 def test_lowers_the_learning_rate_before_stopping():
     crit = NoveltyCriterion(patience=2, min_iterations=0, lr_drops=2)
     verdicts = feed(crit, [(1.0, 1.0)] * 8)
-    assert verdicts[:7] == [Verdict.keep_going, Verdict.keep_going, Verdict.lower_lr,
-                            Verdict.keep_going, Verdict.lower_lr, Verdict.keep_going, Verdict.stop]
+    assert verdicts[:7] == [
+        Verdict.keep_going,
+        Verdict.keep_going,
+        Verdict.lower_lr,
+        Verdict.keep_going,
+        Verdict.lower_lr,
+        Verdict.keep_going,
+        Verdict.stop,
+    ]
 
 
 def test_state_round_trips_so_a_resumed_run_decides_the_same():

@@ -13,7 +13,6 @@ from selfsample.labels import estimate_normals
 from selfsample.orient import orient_normals
 from selfsample.params import JobParams
 from selfsample.pipeline import consolidate
-
 from tests.support.shapes import cube_surface
 
 N = 3000
@@ -42,7 +41,7 @@ def outward_share(points: np.ndarray, normals: np.ndarray) -> float:
 def test_pca_normals_of_a_closed_shape_end_up_pointing_outward_quickly(shape):
     pts = SHAPES[shape]()
     normals = estimate_normals(pts, 16)
-    assert 0.2 < outward_share(pts, normals) < 0.8          # PCA gives no sign: a mix
+    assert 0.2 < outward_share(pts, normals) < 0.8  # PCA gives no sign: a mix
     started = time.perf_counter()
     oriented = orient_normals(pts, normals)
     assert time.perf_counter() - started < 1.0
@@ -60,7 +59,7 @@ def test_each_separate_part_points_away_from_its_own_centre():
 
 def test_the_input_normals_decide_the_sign_through_the_nearest_input_point():
     scan = sphere_surface(2000, seed=7)
-    inward = -scan                                           # whatever the scan says, the output follows
+    inward = -scan  # whatever the scan says, the output follows
     out = sphere_surface(N, seed=8) * 1.01
     oriented = orient_normals(out, estimate_normals(out, 16), scan, inward)
     assert outward_share(out, oriented) <= 0.01
@@ -85,15 +84,31 @@ def test_degenerate_clouds_do_not_fail():
 @pytest.mark.parametrize("post_filter", ["none", "bilateral"])
 def test_consolidated_output_normals_point_outward(post_filter):
     pts = sphere_surface(2000, seed=10, noise=0.005)
-    params = JobParams(mode="denoise", max_iterations=5, min_iterations=0, points=3000, post_filter=post_filter,
-                       subset_size=256, batch_size=1, seed=0)
+    params = JobParams(
+        mode="denoise",
+        max_iterations=5,
+        min_iterations=0,
+        points=3000,
+        post_filter=post_filter,
+        subset_size=256,
+        batch_size=1,
+        seed=0,
+    )
     result = consolidate(PointCloud(pts, None), params)
     assert outward_share(result.points, result.normals) >= 0.99
 
 
 def test_consolidated_output_follows_the_scans_own_normals():
     pts = sphere_surface(2000, seed=11)
-    params = JobParams(mode="denoise", max_iterations=5, min_iterations=0, points=3000, post_filter="none",
-                       subset_size=256, batch_size=1, seed=0)
-    result = consolidate(PointCloud(pts, -pts), params)     # a scan whose normals point inward
+    params = JobParams(
+        mode="denoise",
+        max_iterations=5,
+        min_iterations=0,
+        points=3000,
+        post_filter="none",
+        subset_size=256,
+        batch_size=1,
+        seed=0,
+    )
+    result = consolidate(PointCloud(pts, -pts), params)  # a scan whose normals point inward
     assert outward_share(result.points, result.normals) <= 0.01

@@ -3,7 +3,6 @@
 import numpy as np
 
 from selfsample.outliers import MAX_SHARE, drop_outliers, inlier_mask
-
 from tests.support.shapes import cube_surface
 
 
@@ -16,20 +15,20 @@ def test_stray_returns_scattered_around_a_scan_are_removed_and_the_surface_kept(
     rng = np.random.default_rng(0)
     surface = cube_surface(8000, noise=0.01, seed=1)
     strays = rng.uniform(-1.6, 1.6, (160, 3))
-    strays = strays[np.abs(strays).max(axis=1) > 1.15]      # clearly off the cube
+    strays = strays[np.abs(strays).max(axis=1) > 1.15]  # clearly off the cube
     keep = inlier_mask(np.vstack([surface, strays]))
-    assert keep[:8000].mean() > 0.995                        # the noisy surface stays
-    assert (~keep[8000:]).mean() > 0.9                       # nearly every stray goes
+    assert keep[:8000].mean() > 0.995  # the noisy surface stays
+    assert (~keep[8000:]).mean() > 0.9  # nearly every stray goes
 
 
 def test_a_region_ten_times_sparser_is_not_mistaken_for_outliers():
     rng = np.random.default_rng(2)
     p = sphere(40000, rng)
-    smooth = p[rng.random(len(p)) < 0.1 + 0.9 * (p[:, 0] + 1) / 2]    # density falling 10x along x
+    smooth = p[rng.random(len(p)) < 0.1 + 0.9 * (p[:, 0] + 1) / 2]  # density falling 10x along x
     assert inlier_mask(smooth).all()
-    step = p[rng.random(len(p)) < np.where(p[:, 0] > 0, 1.0, 0.1)]   # one half 10x sparser, abruptly
+    step = p[rng.random(len(p)) < np.where(p[:, 0] > 0, 1.0, 0.1)]  # one half 10x sparser, abruptly
     sparse_half = step[:, 0] < 0
-    assert inlier_mask(step)[sparse_half].mean() > 0.99               # a few points along the step at most
+    assert inlier_mask(step)[sparse_half].mean() > 0.99  # a few points along the step at most
 
 
 def test_never_removes_more_than_the_cap():
@@ -47,8 +46,8 @@ def test_dropping_outliers_of_a_synthesised_cloud_keeps_at_least_the_count_asked
     rng = np.random.default_rng(5)
     surface = cube_surface(4000, noise=0.005, seed=6)
     far = rng.uniform(-4.0, 4.0, (200, 3))
-    far = far[np.abs(far).max(axis=1) > 2.0][:20]                     # scattered well off the cube
+    far = far[np.abs(far).max(axis=1) > 2.0][:20]  # scattered well off the cube
     cleaned = drop_outliers(np.vstack([surface, far]), 3900)
     assert len(cleaned) >= 3900
     assert not np.isin(cleaned, far).all(axis=1).any()
-    assert len(drop_outliers(np.vstack([surface, far]), 4020)) == 4020   # asked for all: none dropped
+    assert len(drop_outliers(np.vstack([surface, far]), 4020)) == 4020  # asked for all: none dropped

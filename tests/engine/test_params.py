@@ -18,22 +18,26 @@ def test_unknown_post_filter_is_a_validation_error():
         JobParams(post_filter_passes=0)
 
 
-@pytest.mark.parametrize("url", ["http://127.0.0.1:8080/hook", "https://station-7.lab/jobs/done?site=3",
-                                 "http://[::1]:9000/"])
+@pytest.mark.parametrize(
+    "url", ["http://127.0.0.1:8080/hook", "https://station-7.lab/jobs/done?site=3", "http://[::1]:9000/"]
+)
 def test_http_and_https_urls_are_accepted_unchanged(url):
     assert JobParams(callback_url=url).callback_url == url
 
 
-@pytest.mark.parametrize("url, reason", [
-    ("ftp://station/hook", "http:// or https://"),
-    ("file:///etc/passwd", "http:// or https://"),
-    ("station-7.lab/hook", "http:// or https://"),
-    ("http:///hook", "must name a host"),
-    ("https://user:pw@station/hook", "credentials"),
-    ("http://station:99999/", "not a valid URL"),
-    ("http://station/a b", "spaces or control characters"),
-    ("http://station/\r\nX-Injected: 1", "spaces or control characters"),
-])
+@pytest.mark.parametrize(
+    "url, reason",
+    [
+        ("ftp://station/hook", "http:// or https://"),
+        ("file:///etc/passwd", "http:// or https://"),
+        ("station-7.lab/hook", "http:// or https://"),
+        ("http:///hook", "must name a host"),
+        ("https://user:pw@station/hook", "credentials"),
+        ("http://station:99999/", "not a valid URL"),
+        ("http://station/a b", "spaces or control characters"),
+        ("http://station/\r\nX-Injected: 1", "spaces or control characters"),
+    ],
+)
 def test_other_urls_are_refused_with_a_reason(url, reason):
     with pytest.raises(ValidationError, match=reason):
         JobParams(callback_url=url)

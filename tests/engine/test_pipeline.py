@@ -12,7 +12,6 @@ from selfsample.events import Stage, StopReason
 from selfsample.io import PointCloud
 from selfsample.params import JobParams
 from selfsample.pipeline import consolidate
-
 from tests.support.shapes import cube_distance, cube_surface, near_edge_share
 
 NOISE = 0.02
@@ -25,8 +24,9 @@ def noisy_cube() -> np.ndarray:
 
 def run(points: np.ndarray, mode: str, iterations: int):
     events = []
-    params = JobParams(mode=mode, max_iterations=iterations, min_iterations=iterations,
-                       points=len(points), seed=0, time_budget=3600)
+    params = JobParams(
+        mode=mode, max_iterations=iterations, min_iterations=iterations, points=len(points), seed=0, time_budget=3600
+    )
     return consolidate(PointCloud(points, None), params, on_event=events.append), events
 
 
@@ -89,7 +89,7 @@ def test_outliers_of_the_input_are_removed_before_training_and_never_reach_the_o
     pts = np.vstack([cube, strays])
     common = dict(mode="denoise", max_iterations=20, min_iterations=0, points=3000, seed=0)
     kept = consolidate(PointCloud(pts, None), JobParams(**common))
-    assert kept.outliers >= 0.7 * len(strays)      # the rest are within a few spacings of the cube
+    assert kept.outliers >= 0.7 * len(strays)  # the rest are within a few spacings of the cube
     assert (cube_distance(kept.points) > 0.2).mean() < 0.002
     assert kept.labels.shape == (len(pts),)
     raw = consolidate(PointCloud(pts, None), JobParams(**common, remove_outliers=False, post_filter="none"))
@@ -100,10 +100,11 @@ def test_outliers_of_the_input_are_removed_before_training_and_never_reach_the_o
 def test_bilateral_post_filter_moves_the_output_onto_the_surface_and_orients_normals(noisy_cube):
     common = dict(mode="denoise", max_iterations=20, min_iterations=0, points=len(noisy_cube), seed=0)
     plain = consolidate(PointCloud(noisy_cube, None), JobParams(**common, post_filter="none"))
-    filtered = consolidate(PointCloud(noisy_cube, None), JobParams(**common, post_filter="bilateral",
-                                                                  post_filter_passes=2))
+    filtered = consolidate(
+        PointCloud(noisy_cube, None), JobParams(**common, post_filter="bilateral", post_filter_passes=2)
+    )
     assert cube_distance(filtered.points).mean() < 0.8 * cube_distance(plain.points).mean()
-    for result in (plain, filtered):             # every output's normals point out (selfsample/orient.py)
+    for result in (plain, filtered):  # every output's normals point out (selfsample/orient.py)
         assert (np.sum(result.normals * result.points, axis=1) > 0).mean() > 0.97
 
 
@@ -112,7 +113,7 @@ def test_even_density_output_is_more_evenly_dense_than_without():
 
     rng = np.random.default_rng(4)
     cube = cube_surface(30000, seed=12)
-    cube = cube[rng.random(len(cube)) < np.where(cube[:, 0] > 0, 1.0, 0.15)]   # a sparse half
+    cube = cube[rng.random(len(cube)) < np.where(cube[:, 0] > 0, 1.0, 0.15)]  # a sparse half
     common = dict(mode="sparse", max_iterations=10, min_iterations=0, points=4000, seed=0)
 
     def spread(points):

@@ -4,7 +4,6 @@ import numpy as np
 import pytest
 
 from selfsample.postfilter import bilateral_filter
-
 from tests.support.shapes import cube_distance, cube_surface
 
 
@@ -22,7 +21,7 @@ def test_one_pass_brings_a_noisy_sphere_closer_to_its_surface_keeping_order_and_
     before = np.abs(np.linalg.norm(noisy, axis=1) - 1).mean()
     after = np.abs(np.linalg.norm(out, axis=1) - 1).mean()
     assert after < 0.8 * before
-    assert np.linalg.norm(out - noisy, axis=1).max() < 0.1   # points stay where they were, in order
+    assert np.linalg.norm(out - noisy, axis=1).max() < 0.1  # points stay where they were, in order
 
 
 def test_normals_come_back_oriented_consistently_on_a_closed_shape():
@@ -43,7 +42,7 @@ def test_edges_of_a_cube_stay_sharp():
     """Edge-aware: a noisy cube gets closer to its faces, edges included."""
     pts = cube_surface(12000, noise=0.01, seed=4)
     out, _ = bilateral_filter(pts, 2)
-    near_edge = (np.sort(np.abs(pts), axis=1)[:, 1] > 0.95)   # two coordinates near +-1
+    near_edge = np.sort(np.abs(pts), axis=1)[:, 1] > 0.95  # two coordinates near +-1
     assert cube_distance(out)[near_edge].mean() < cube_distance(pts)[near_edge].mean()
     assert cube_distance(out).mean() < 0.7 * cube_distance(pts).mean()
 

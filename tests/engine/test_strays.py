@@ -10,7 +10,7 @@ def test_strays_far_from_every_input_point_are_removed():
 
     rng = np.random.default_rng(0)
     surface = cube_surface(3000, seed=9)
-    strays = rng.uniform(-0.5, 0.5, (50, 3))          # deep inside the cube
+    strays = rng.uniform(-0.5, 0.5, (50, 3))  # deep inside the cube
     candidates = np.vstack([surface[:1000] + rng.normal(0, 0.005, (1000, 3)), strays])
     kept = keep_supported(candidates, surface, 1000, rng)
     assert kept.shape == (1000, 3)

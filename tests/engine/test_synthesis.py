@@ -4,7 +4,6 @@ import torch
 from selfsample.network import Generator
 from selfsample.sampling import SubsetSampler
 from selfsample.synthesis import synthesise
-
 from tests.support.shapes import cube_surface
 
 
@@ -12,12 +11,19 @@ def test_synthesis_returns_exactly_the_requested_count_in_chunks():
     pts = cube_surface(1000, seed=0).astype(np.float32)
     seen = []
     sources = SubsetSampler(None, 300, 0.5, 0.5, np.random.default_rng(0), n_points=len(pts))
-    out = synthesise(Generator(), pts, 2345, sources, torch.device("cpu"),
-                     batch=2, on_chunk=lambda done, total: seen.append((done, total)))
+    out = synthesise(
+        Generator(),
+        pts,
+        2345,
+        sources,
+        torch.device("cpu"),
+        batch=2,
+        on_chunk=lambda done, total: seen.append((done, total)),
+    )
     assert out.shape == (2345, 3)
     assert np.isfinite(out).all()
     assert seen[-1] == (2345, 2345)
-    assert len(seen) > 1                      # more than one chunk was needed
+    assert len(seen) > 1  # more than one chunk was needed
 
 
 def test_untrained_network_reproduces_input_points():
@@ -35,7 +41,7 @@ def test_synthesis_feeds_subsets_distributed_like_the_training_sources():
     mix (uniform subsets pushed sharp-mode points off the surface)."""
     torch.manual_seed(0)
     pts = cube_surface(2000, seed=2).astype(np.float32)
-    labels = pts[:, 0] > 0                    # half the cube is 'positive'
+    labels = pts[:, 0] > 0  # half the cube is 'positive'
     sources = SubsetSampler(labels, 400, 0.85, 0.1, np.random.default_rng(3))
     out = synthesise(Generator(), pts, 4000, sources, torch.device("cpu"))
     # Untrained G copies its sources, so the output's positive share is p_S.

@@ -6,13 +6,23 @@ import torch
 
 from selfsample.events import Stage, StopReason
 from selfsample.train import TrainConfig, Trainer, pick_device
-
 from tests.support.shapes import cube_surface
 
 
 def config(**over) -> TrainConfig:
-    base = dict(subset_size=256, batch_size=2, lr=2e-3, max_iterations=20, min_iterations=0,
-                time_budget=1e9, eval_interval=5, patience=50, p_target=0.85, p_source=0.2, seed=3)
+    base = dict(
+        subset_size=256,
+        batch_size=2,
+        lr=2e-3,
+        max_iterations=20,
+        min_iterations=0,
+        time_budget=1e9,
+        eval_interval=5,
+        patience=50,
+        p_target=0.85,
+        p_source=0.2,
+        seed=3,
+    )
     base.update(over)
     return TrainConfig(**base)
 
@@ -69,7 +79,7 @@ def test_resume_from_a_checkpoint_continues_exactly_where_it_left_off(tmp_path):
     straight.run()
 
     ckpt = tmp_path / "run.ckpt"
-    first = make(config(max_iterations=20))      # the same job, killed after iteration 10
+    first = make(config(max_iterations=20))  # the same job, killed after iteration 10
     first.run(checkpoint_path=ckpt, checkpoint_every=5, should_stop=lambda: first.iteration >= 10)
     second = make(config(max_iterations=20))
     out = second.run(checkpoint_path=ckpt, checkpoint_every=5)
@@ -101,7 +111,7 @@ def test_the_novelty_criterion_ends_a_run_that_has_stopped_improving():
     converged soon after min_iterations, long before max_iterations."""
     out = make(config(lr=1e-12, patience=2, eval_interval=5, min_iterations=40, max_iterations=2000)).run()
     assert out.stop_reason is StopReason.converged
-    assert 40 <= out.iterations < 400            # long before max_iterations
+    assert 40 <= out.iterations < 400  # long before max_iterations
     assert out.history[-1]["iteration"] == out.iterations
 
 
@@ -120,9 +130,11 @@ def test_cosine_schedule_decays_from_the_full_rate_to_the_floor():
 def test_the_learning_rate_follows_the_iteration_share_of_the_run():
     trainer = make(config(max_iterations=20, lr_schedule="cosine"))
     seen = []
-    trainer.run(on_event=lambda ev: seen.append(trainer.opt.param_groups[0]["lr"]), )
+    trainer.run(
+        on_event=lambda ev: seen.append(trainer.opt.param_groups[0]["lr"]),
+    )
     lr = trainer.opt.param_groups[0]["lr"]
-    assert lr < 0.05 * 2e-3                  # the last step ran near the floor
+    assert lr < 0.05 * 2e-3  # the last step ran near the floor
     assert seen == sorted(seen, reverse=True)
 
 
@@ -146,7 +158,7 @@ def test_marks_call_back_in_order_and_their_time_is_not_counted():
     assert [round(e, 1) >= m for (_, e), m in zip(calls, [0.5, 1.0], strict=False)] == [True, True]
     assert calls[0][0] < calls[1][0] < out.iterations
     assert out.stop_reason is StopReason.time_budget
-    assert 1.5 <= out.seconds < 2.3          # the two 1 s snapshots are not in it
+    assert 1.5 <= out.seconds < 2.3  # the two 1 s snapshots are not in it
 
 
 def test_events_report_the_share_of_the_time_budget_when_time_ends_the_run():

@@ -9,7 +9,7 @@ same port and data. An API in its own process that can be killed is
 
 from __future__ import annotations
 
-from typing import Iterator
+from collections.abc import Iterator
 
 import pytest
 

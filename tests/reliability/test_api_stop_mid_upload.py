@@ -18,13 +18,12 @@ from pathlib import Path
 import pytest
 from redis import Redis
 
-from worker import queue as jobqueue
-
 from tests.support.api import api_process
 from tests.support.files import tree
 from tests.support.jobs import TINY_JOB
 from tests.support.shapes import cube_points
 from tests.support.waiting import wait_until
+from worker import queue as jobqueue
 
 pytestmark = pytest.mark.slow
 
@@ -79,8 +78,9 @@ def test_api_stopped_mid_upload_queues_nothing(service_settings, tmp_path, sig):
     api.start()
     size = 3 * 1024 * 1024
     sock = _start_upload(api.port, size)
-    staged = wait_until(lambda: [p for p in _staged(settings) if p.stat().st_size > 0], 20,
-                        what="the upload to reach the staging file")
+    staged = wait_until(
+        lambda: [p for p in _staged(settings) if p.stat().st_size > 0], 20, what="the upload to reach the staging file"
+    )
     api.proc.send_signal(sig)
     if sig == signal.SIGTERM:
         time.sleep(0.5)  # uvicorn stops accepting and waits for the request; the station gives up

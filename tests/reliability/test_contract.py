@@ -35,14 +35,21 @@ schema = schemathesis.openapi.from_dict(_schema())
 
 
 @schema.parametrize()
-@settings(max_examples=80, deadline=None, derandomize=True,
-          suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much, HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=80,
+    deadline=None,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much, HealthCheck.function_scoped_fixture],
+)
 def test_every_operation_answers_as_its_schema_says_and_never_with_a_server_error(case, api):
     # positive_data_acceptance expects every schema-valid request to succeed, but a
     # schema cannot say "a readable scan" or "p_source <= p_target": those get 422 by design.
     try:
-        case.call_and_validate(base_url=api.url, headers={"X-API-Key": "test-key"},
-                               excluded_checks=[schemathesis.checks.positive_data_acceptance])
+        case.call_and_validate(
+            base_url=api.url,
+            headers={"X-API-Key": "test-key"},
+            excluded_checks=[schemathesis.checks.positive_data_acceptance],
+        )
     except FailureGroup as group:
         real = [f for f in group.exceptions if not _only_undeclared_query(case, f)]
         if real:

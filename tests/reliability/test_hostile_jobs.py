@@ -31,8 +31,10 @@ def test_odd_but_valid_scans_never_crash_a_worker(api, workers, tmp_path):
             r = c.post("/v1/jobs", files={"file": (f"{name}.ply", scan)}, data={**TINY_JOB, "points": "600"})
             assert r.status_code == 202, (name, r.text)
             ids[name] = r.json()["id"]
-        outcomes = {name: wait_for_state(c, job_id, {"succeeded", "failed", "canceled"}, timeout=180)
-                    for name, job_id in ids.items()}
+        outcomes = {
+            name: wait_for_state(c, job_id, {"succeeded", "failed", "canceled"}, timeout=180)
+            for name, job_id in ids.items()
+        }
     for name, job in outcomes.items():
         assert job["state"] in ("succeeded", "failed"), (name, job["state"])
         if job["state"] == "failed":

@@ -26,8 +26,12 @@ from selfsample.io import MIN_POINTS, ScanError, read_scan
 
 SEEDS = seeds()
 MAX_POINTS = 100_000
-EXAMPLES = settings(max_examples=300, deadline=None, derandomize=True,
-                    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+EXAMPLES = settings(
+    max_examples=300,
+    deadline=None,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+)
 
 
 @st.composite
@@ -90,7 +94,8 @@ def test_a_huge_declared_count_is_refused_without_allocating(tmp_path, count, fm
         header += f"element face {count}\nproperty list uchar int vertex_indices\n"
     body = np.random.default_rng(0).random((200, 3)).astype("<f4")
     data = (header + "end_header\n").encode() + (
-        body.tobytes() if fmt != "ascii" else "".join("{:f} {:f} {:f}\n".format(*r) for r in body).encode())
+        body.tobytes() if fmt != "ascii" else "".join("{:f} {:f} {:f}\n".format(*r) for r in body).encode()
+    )
     path = tmp_path / "huge.ply"
     path.write_bytes(data)
     outcome, seconds, peak = read_measured(path)

@@ -22,8 +22,12 @@ from tests.support.files import tree
 from tests.support.jobs import TINY_JOB
 
 SEEDS = seeds()
-EXAMPLES = settings(max_examples=150, deadline=None, derandomize=True,
-                    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+EXAMPLES = settings(
+    max_examples=150,
+    deadline=None,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+)
 FIELDS = {k.encode(): v.encode() for k, v in TINY_JOB.items()}
 JOB_ID = re.compile(r"[0-9a-f]{32}")
 
@@ -93,9 +97,19 @@ def test_hostile_parameters_get_a_4xx_or_a_clean_job(api, client, fields):
 
 
 @EXAMPLES
-@given(st.binary(max_size=4000), st.sampled_from([
-    "multipart/form-data; boundary=hostile-boundary-7d1f", "multipart/form-data", "multipart/form-data; boundary=",
-    "application/json", "text/plain", "multipart/form-data; boundary=\"x\"; charset=klingon"]))
+@given(
+    st.binary(max_size=4000),
+    st.sampled_from(
+        [
+            "multipart/form-data; boundary=hostile-boundary-7d1f",
+            "multipart/form-data",
+            "multipart/form-data; boundary=",
+            "application/json",
+            "text/plain",
+            'multipart/form-data; boundary="x"; charset=klingon',
+        ]
+    ),
+)
 def test_malformed_bodies_get_a_4xx(api, client, body, ctype):
     before = tree(api.storage_root)
     check_outcome(api, client, post(client, body, ctype), before)

@@ -55,9 +55,14 @@ def test_jobs_queued_and_running_survive_two_redis_restarts(api, workers, persis
             time.sleep(1.0)
             persistent_redis.start()
             if restart == 0:  # the second restart hits whichever job runs by then
-                wait_until(lambda: any(_state(c, i) in ("training", "synthesising") for i in ids[1:])
-                           or all(_state(c, i) == "succeeded" for i in ids), 90,
-                           what="another job to run after the first restart")
+                wait_until(
+                    lambda: (
+                        any(_state(c, i) in ("training", "synthesising") for i in ids[1:])
+                        or all(_state(c, i) == "succeeded" for i in ids)
+                    ),
+                    90,
+                    what="another job to run after the first restart",
+                )
 
         def all_done():
             states = [_state(c, i) for i in ids]

@@ -112,14 +112,20 @@ def test_job_ids_are_random_128_bit_uuids_and_unknown_ids_reveal_nothing(api):
 
 def test_keys_are_never_stored_only_their_hash(api, redis_server):
     with api.client() as c:
-        job = c.post("/v1/jobs", files={"file": ("c.ply", write_cube_bytes())}, data=TINY_JOB,
-                     headers={"Idempotency-Key": "retry-1"}).json()
+        job = c.post(
+            "/v1/jobs",
+            files={"file": ("c.ply", write_cube_bytes())},
+            data=TINY_JOB,
+            headers={"Idempotency-Key": "retry-1"},
+        ).json()
         conn = redis_server.client()
         try:
             dump = b" ".join(
-                k + b" " + (b" ".join(v for kv in conn.hgetall(k).items() for v in kv)
-                            if conn.type(k) == b"hash" else b"")
-                for k in conn.keys("*"))
+                k
+                + b" "
+                + (b" ".join(v for kv in conn.hgetall(k).items() for v in kv) if conn.type(k) == b"hash" else b"")
+                for k in conn.keys("*")
+            )
             assert b"test-key" not in dump
             assert key_id("test-key").encode() in dump, "the owner is recorded by its key id"
         finally:
@@ -128,8 +134,10 @@ def test_keys_are_never_stored_only_their_hash(api, redis_server):
 
 def test_cors_is_closed_by_default(api):
     evil = {"Origin": "https://evil.example"}
-    preflight = httpx.options(api.url + "/v1/jobs", headers={
-        **evil, "Access-Control-Request-Method": "POST", "Access-Control-Request-Headers": "x-api-key"})
+    preflight = httpx.options(
+        api.url + "/v1/jobs",
+        headers={**evil, "Access-Control-Request-Method": "POST", "Access-Control-Request-Headers": "x-api-key"},
+    )
     assert "access-control-allow-origin" not in preflight.headers
     for path in ("/healthz", "/v1/jobs"):
         r = httpx.get(api.url + path, headers={**evil, "X-API-Key": "test-key"})
@@ -140,9 +148,14 @@ def test_cors_opens_only_to_the_configured_origins(redis_server, tmp_path):
     settings = fast_settings(tmp_path, redis_server.url, cors_origins="https://station.example")
     live = serve_app(settings)
     try:
-        ok = httpx.options(live.url + "/v1/jobs", headers={
-            "Origin": "https://station.example", "Access-Control-Request-Method": "POST",
-            "Access-Control-Request-Headers": "x-api-key"})
+        ok = httpx.options(
+            live.url + "/v1/jobs",
+            headers={
+                "Origin": "https://station.example",
+                "Access-Control-Request-Method": "POST",
+                "Access-Control-Request-Headers": "x-api-key",
+            },
+        )
         assert ok.headers.get("access-control-allow-origin") == "https://station.example"
         other = httpx.get(live.url + "/v1/jobs", headers={"Origin": "https://evil.example", "X-API-Key": "test-key"})
         assert "access-control-allow-origin" not in other.headers
@@ -153,9 +166,16 @@ def test_cors_opens_only_to_the_configured_origins(redis_server, tmp_path):
 @pytest.fixture(scope="module")
 def limited(redis_server, tmp_path_factory):
     """An app with small limits: 64 KiB uploads, 1000 points, two active jobs per key."""
-    settings = fast_settings(tmp_path_factory.mktemp("limited"), redis_server.url, queue_name="limited",
-                             redis_prefix="limited", api_keys="key-a,key-b", max_upload_bytes=64 * 1024,
-                             max_points=1000, max_active_jobs_per_key=2)
+    settings = fast_settings(
+        tmp_path_factory.mktemp("limited"),
+        redis_server.url,
+        queue_name="limited",
+        redis_prefix="limited",
+        api_keys="key-a,key-b",
+        max_upload_bytes=64 * 1024,
+        max_points=1000,
+        max_active_jobs_per_key=2,
+    )
     live = serve_app(settings)
     yield live
     stop_app(live)
@@ -174,7 +194,7 @@ def test_upload_larger_than_the_limit_is_refused_with_413_even_without_a_length(
         def chunks():
             body, _ = _multipart(big)
             for i in range(0, len(body), 8192):
-                yield body[i:i + 8192]
+                yield body[i : i + 8192]
 
         streamed = c.post("/v1/jobs", content=chunks(), headers={"Content-Type": _multipart(big)[1]})
         assert streamed.status_code == 413 and "limit" in streamed.json()["detail"]
@@ -206,8 +226,9 @@ def test_each_key_may_have_only_so_many_active_jobs(limited, tmp_path):
         again = a.post("/v1/jobs", files={"file": ("c.ply", scan)}, data=TINY_JOB)
         assert again.status_code == 202, "a finished job frees its slot"
         a.delete(f"/v1/jobs/{first[1].json()['id']}")
-        assert a.post("/v1/jobs", files={"file": ("c.ply", scan)}, data=TINY_JOB).status_code == 202, \
+        assert a.post("/v1/jobs", files={"file": ("c.ply", scan)}, data=TINY_JOB).status_code == 202, (
             "a deleted job frees its slot"
+        )
         for job in a.get("/v1/jobs", params={"limit": 500}).json()["items"]:
             a.post(f"/v1/jobs/{job['id']}/cancel")
 

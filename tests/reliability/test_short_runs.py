@@ -16,8 +16,9 @@ pytestmark = pytest.mark.slow
 
 def _run(*args: str, timeout: float) -> tuple[int, list[dict]]:
     env = {**os.environ, "PYTHONPATH": str(REPO)}
-    done = subprocess.run([sys.executable, "-m", *args], cwd=REPO, env=env, capture_output=True, text=True,
-                          timeout=timeout)
+    done = subprocess.run(
+        [sys.executable, "-m", *args], cwd=REPO, env=env, capture_output=True, text=True, timeout=timeout
+    )
     text = done.stdout
     objects, decoder, i = [], json.JSONDecoder(), 0
     while (start := text.find("{", i)) >= 0:
@@ -37,8 +38,9 @@ def test_short_fuzz_of_readers_and_uploads_finds_no_crash_and_no_server_error():
 
 
 def test_short_load_serves_polls_and_streams_without_errors_while_a_job_trains():
-    rc, (report,) = _run("benchmarks.reliability.load", "--seconds", "5", "--pollers", "4", "--streams", "2",
-                         timeout=240)
+    rc, (report,) = _run(
+        "benchmarks.reliability.load", "--seconds", "5", "--pollers", "4", "--streams", "2", timeout=240
+    )
     assert rc == 0, report
     polls, streams = report["polls"], report["streams"]
     assert polls["errors"] == 0 and polls["requests"] > 50 and polls["p99_ms"] < 2000

@@ -51,4 +51,3 @@ def test_job_killed_at_every_stage_in_a_row_succeeds_from_its_checkpoints(servic
     assert outcome.kills[3].checkpoint_iteration in (final, None)
     assert outcome.resumed_from == final and outcome.iterations == final
     assert outcome.result_points == int(CHAOS_JOB["points"])
-

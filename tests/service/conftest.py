@@ -5,7 +5,7 @@ The helpers (``serve_app``, ``stop_app``, ``wait_for_state``) are in ``tests/sup
 
 from __future__ import annotations
 
-from typing import Iterator
+from collections.abc import Iterator
 
 import pytest
 

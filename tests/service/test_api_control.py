@@ -44,8 +44,11 @@ def test_canceled_queued_job_never_runs(api, workers, scan):
 def test_canceled_running_job_stops_promptly(api, workers, scan):
     with api.client() as c:
         job = _submit(c, scan, LONG_JOB)
-        wait_until(lambda: (c.get(f"/v1/jobs/{job['id']}").json().get("progress") or {}).get("iteration", 0) >= 4,
-                   120, what="training to start")
+        wait_until(
+            lambda: (c.get(f"/v1/jobs/{job['id']}").json().get("progress") or {}).get("iteration", 0) >= 4,
+            120,
+            what="training to start",
+        )
         asked = c.post(f"/v1/jobs/{job['id']}/cancel")
         assert asked.status_code == 202 and asked.json()["cancel_requested"] is True
         done = wait_for_state(c, job["id"], {"canceled", "succeeded", "failed"}, timeout=30)
@@ -64,8 +67,9 @@ def test_idempotency_key_returns_the_same_job_instead_of_a_second(api, scan):
         assert first.status_code == again.status_code == 202
         assert again.json()["id"] == first.json()["id"]
         assert again.headers["idempotent-replayed"] == "true"
-        other = c.post("/v1/jobs", files={"file": ("cube.ply", scan)},
-                       data={**TINY_JOB, "points": "4000"}, headers=headers)
+        other = c.post(
+            "/v1/jobs", files={"file": ("cube.ply", scan)}, data={**TINY_JOB, "points": "4000"}, headers=headers
+        )
         assert other.status_code == 422 and "Idempotency-Key" in other.json()["detail"]
         assert c.get("/v1/jobs").json()["total"] == total + 1
         wait_for_state(c, first.json()["id"], {"succeeded"})

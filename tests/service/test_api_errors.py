@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import pytest
 
+from tests.support.api import serve_app, stop_app
 from tests.support.jobs import TINY_JOB
 from tests.support.shapes import write_cube
-from tests.support.api import serve_app, stop_app
 
 PROBLEM = "application/problem+json"
 
@@ -50,8 +50,11 @@ def test_invalid_query_is_a_422_problem_listing_each_field_in_errors(api):
 
 def test_invalid_job_parameters_are_a_422_problem_with_one_error_per_field(api, ply):
     with api.client() as c:
-        r = c.post("/v1/jobs", files={"file": ("cube.ply", ply)},
-                   data={**TINY_JOB, "points": "-5", "p_target": "0.1", "p_source": "0.9"})
+        r = c.post(
+            "/v1/jobs",
+            files={"file": ("cube.ply", ply)},
+            data={**TINY_JOB, "points": "-5", "p_target": "0.1", "p_source": "0.9"},
+        )
     body = assert_problem(r, 422, "Unprocessable Entity")
     fields = [e["field"] for e in body["errors"]]
     assert "points" in fields and all(e["loc"][0] == "body" for e in body["errors"])

@@ -28,7 +28,9 @@ def sha256_source(text: str) -> str:
     return "'sha256-" + base64.b64encode(hashlib.sha256(text.encode()).digest()).decode() + "'"
 
 
-@pytest.mark.parametrize("path", ["/healthz", "/v1/jobs", "/v1/jobs/nope", "/openapi.json", "/static/js/app.js", *PAGES])
+@pytest.mark.parametrize(
+    "path", ["/healthz", "/v1/jobs", "/v1/jobs/nope", "/openapi.json", "/static/js/app.js", *PAGES]
+)
 def test_every_answer_carries_nosniff_and_no_referrer(api, path):
     with api.client() as c:
         r = c.get(path)

@@ -87,8 +87,9 @@ def test_job_list_is_newest_first_and_filters_by_state(api, finished_ply_job, tm
     job, _ = finished_ply_job
     scan = write_cube(tmp_path / "second.ply")
     with api.client() as c:
-        newer = c.post("/v1/jobs", files={"file": ("second.ply", scan.read_bytes())},
-                       data={**TINY_JOB, "label": "second"}).json()
+        newer = c.post(
+            "/v1/jobs", files={"file": ("second.ply", scan.read_bytes())}, data={**TINY_JOB, "label": "second"}
+        ).json()
         listing = c.get("/v1/jobs", params={"limit": 1}).json()
         assert listing["items"][0]["id"] == newer["id"]
         assert listing["total"] >= 2 and listing["next_offset"] == 1
@@ -120,11 +121,17 @@ def test_xyz_upload_streams_events_in_order_until_end(api, worker, tmp_path):
     states = [json.loads(e["data"])["state"] for e in events if e["event"] in ("state", "end")]
     assert states == ["queued", "preparing", "training", "synthesising", "succeeded"]
     iterations = [json.loads(e["data"])["progress"]["iteration"] for e in events if e["event"] == "progress"]
-    training = [json.loads(e["data"])["progress"]["iteration"] for e in events
-                if e["event"] == "progress" and json.loads(e["data"])["state"] == "training"]
+    training = [
+        json.loads(e["data"])["progress"]["iteration"]
+        for e in events
+        if e["event"] == "progress" and json.loads(e["data"])["state"] == "training"
+    ]
     assert iterations == sorted(iterations) and training
-    synthesis = next(json.loads(e["data"]) for e in events
-                     if e["event"] == "state" and json.loads(e["data"])["state"] == "synthesising")
+    synthesis = next(
+        json.loads(e["data"])
+        for e in events
+        if e["event"] == "state" and json.loads(e["data"])["state"] == "synthesising"
+    )
     assert synthesis["progress"]["iteration"] == 12  # training ran to its budget before synthesis
     assert [e["id"] for e in resumed] == [e["id"] for e in events[3:]]
     assert np.loadtxt(io.StringIO(result.text)).shape == (3000, 6)

@@ -7,7 +7,6 @@ the test waiting: the first expires, the second stays.
 
 from __future__ import annotations
 
-
 import pytest
 from redis import Redis
 
@@ -24,9 +23,15 @@ OWNER, OTHER, ADMIN = "key-a", "key-b", "key-admin"
 
 @pytest.fixture(scope="module")
 def service_settings(redis_server, tmp_path_factory):
-    return fast_settings(tmp_path_factory.mktemp("retention"), redis_server.url, redis_prefix="retention",
-                         queue_name="retention", api_keys=f"{OWNER},{OTHER}", admin_keys=ADMIN,
-                         retention_days=0.5)
+    return fast_settings(
+        tmp_path_factory.mktemp("retention"),
+        redis_server.url,
+        redis_prefix="retention",
+        queue_name="retention",
+        api_keys=f"{OWNER},{OTHER}",
+        admin_keys=ADMIN,
+        retention_days=0.5,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -66,7 +71,12 @@ def test_expired_job_is_404_to_another_key_like_any_unknown_id(api, expired_job)
     with api.client(OTHER) as c:
         r = c.get(f"/v1/jobs/{expired_job['id']}")
     assert r.status_code == 404
-    assert r.json() == {"type": "about:blank", "title": "Not Found", "status": 404, "detail": f"no job {expired_job['id']!r}"}
+    assert r.json() == {
+        "type": "about:blank",
+        "title": "Not Found",
+        "status": 404,
+        "detail": f"no job {expired_job['id']!r}",
+    }
 
 
 def test_expired_job_is_gone_from_list_and_storage_while_newer_ones_stay(api, expired_job):

@@ -26,8 +26,14 @@ UNKNOWN = "0123456789abcdef0123456789abcdef"
 
 @pytest.fixture(scope="module")
 def service_settings(redis_server, tmp_path_factory):
-    return fast_settings(tmp_path_factory.mktemp("tenancy"), redis_server.url, redis_prefix="tenancy",
-                         queue_name="tenancy", api_keys=f"{OWNER},{OTHER}", admin_keys=ADMIN)
+    return fast_settings(
+        tmp_path_factory.mktemp("tenancy"),
+        redis_server.url,
+        redis_prefix="tenancy",
+        queue_name="tenancy",
+        api_keys=f"{OWNER},{OTHER}",
+        admin_keys=ADMIN,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -171,7 +177,10 @@ def test_without_keys_every_job_is_anonymous_and_visible(service_settings, owned
             assert listed["scope"] == "all"
             assert {job["id"], owned_job["id"]} <= {j["id"] for j in listed["items"]}
             assert c.get(f"/v1/jobs/{owned_job['id']}/result").status_code == 200
-            wait_until(lambda: c.get(f"/v1/jobs/{job['id']}").json()["state"] == "succeeded", 120,
-                       what="the anonymous job to finish")
+            wait_until(
+                lambda: c.get(f"/v1/jobs/{job['id']}").json()["state"] == "succeeded",
+                120,
+                what="the anonymous job to finish",
+            )
     finally:
         stop_app(live)

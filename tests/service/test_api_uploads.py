@@ -95,7 +95,9 @@ def test_non_multipart_body_gets_415(api, nothing_left_behind, ply):
 
 
 def test_malformed_multipart_gets_400(api, nothing_left_behind):
-    r = _post(api, content=b"--xyz\r\ngarbage without headers", headers={"content-type": "multipart/form-data; boundary=xyz"})
+    r = _post(
+        api, content=b"--xyz\r\ngarbage without headers", headers={"content-type": "multipart/form-data; boundary=xyz"}
+    )
     assert r.status_code in (400, 422), r.text
 
 
@@ -109,7 +111,7 @@ def test_oversized_upload_gets_413_with_content_length(api, nothing_left_behind)
 def test_oversized_chunked_upload_is_cut_off_with_413(api, nothing_left_behind):
     """No Content-Length: the server counts the streamed bytes and stops at the limit."""
     boundary = "b0undary"
-    head = (f"--{boundary}\r\nContent-Disposition: form-data; name=\"file\"; filename=\"big.xyz\"\r\n\r\n").encode()
+    head = (f'--{boundary}\r\nContent-Disposition: form-data; name="file"; filename="big.xyz"\r\n\r\n').encode()
     line = b"0.5 0.25 0.125\n" * 4096
 
     def body():

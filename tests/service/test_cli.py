@@ -18,8 +18,9 @@ REPO = Path(__file__).resolve().parents[2]
 
 
 def selfsample_command(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "service.cli", *args], cwd=REPO,
-                          capture_output=True, text=True, timeout=120)
+    return subprocess.run(
+        [sys.executable, "-m", "service.cli", *args], cwd=REPO, capture_output=True, text=True, timeout=120
+    )
 
 
 def test_the_console_script_is_the_umbrella_command():
@@ -46,8 +47,11 @@ def test_help_of_the_program_and_of_every_subcommand_prints_and_exits_zero(comma
 
 
 def test_the_program_lists_every_command():
-    listed = [line.split()[0] for line in selfsample_command("--help").stdout.splitlines()
-              if line.startswith("    ") and not line.startswith("     ")]
+    listed = [
+        line.split()[0]
+        for line in selfsample_command("--help").stdout.splitlines()
+        if line.startswith("    ") and not line.startswith("     ")
+    ]
     assert listed == ["consolidate", "labels", "serve", "submit", "gc"]
 
 

@@ -42,14 +42,16 @@ class LossyProxy:
                 return
         headers = {k: v for k, v in request.headers.items() if k.lower() not in ("host", "content-length")}
         async with httpx.AsyncClient(base_url=self.upstream, timeout=30) as client:
-            upstream = await client.request(request.method, request.url.path, params=request.query_params,
-                                            content=body, headers=headers)
+            upstream = await client.request(
+                request.method, request.url.path, params=request.query_params, content=body, headers=headers
+            )
         if is_post and self.lose:
             self.lose -= 1
             await Response("upstream answer lost", status_code=502)(scope, receive, send)
             return
-        await Response(upstream.content, upstream.status_code,
-                       headers={"content-type": upstream.headers.get("content-type", "")})(scope, receive, send)
+        await Response(
+            upstream.content, upstream.status_code, headers={"content-type": upstream.headers.get("content-type", "")}
+        )(scope, receive, send)
 
 
 @pytest.fixture
@@ -103,7 +105,7 @@ def test_waiting_polls_at_the_pace_of_the_servers_retry_after(api, tmp_path):
         with pytest.raises(TimeoutError):
             client.wait(job["id"], timeout=6.5, on_update=lambda j: polls.append(time.monotonic()))
     gaps = [b - a for a, b in itertools.pairwise(polls)]
-    assert len(polls) == 3, gaps          # at 0, 5 and the deadline; a 2-s poller makes 5
+    assert len(polls) == 3, gaps  # at 0, 5 and the deadline; a 2-s poller makes 5
     assert 4.8 <= gaps[0] < 6.0
 
 

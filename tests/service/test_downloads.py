@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import hashlib
 import threading
-import time
 
 import httpx
 import pytest
@@ -50,7 +49,7 @@ def test_progress_while_training_is_the_share_of_the_time_budget(budget_job):
     late = [p for p in seen if p["elapsed"] > 1.0 and p["stop_reason"] is None]
     assert late, seen
     for p in late:
-        assert p["iteration"] / p["max_iterations"] < 0.05          # by iterations it would read ~0%
+        assert p["iteration"] / p["max_iterations"] < 0.05  # by iterations it would read ~0%
         assert p["fraction"] == pytest.approx(p["elapsed"] / BUDGET, abs=1e-6)
         assert p["remaining"] == pytest.approx(BUDGET - p["elapsed"], abs=1e-6)
         assert p["time_budget"] == BUDGET
@@ -101,7 +100,7 @@ def test_client_download_checks_the_sha256_and_writes_the_file(api, budget_job, 
     out = tmp_path / "dense.ply"
     with SelfsampleClient(api.url, "test-key") as client:
         client.download(job["id"], out, sha256=job["result"]["sha256"]["result.ply"])
-        client.download(job["id"], tmp_path / "by-etag.xyz")     # no checksum given: the ETag's
+        client.download(job["id"], tmp_path / "by-etag.xyz")  # no checksum given: the ETag's
     assert hashlib.sha256(out.read_bytes()).hexdigest() == job["result"]["sha256"]["result.ply"]
     assert hashlib.sha256((tmp_path / "by-etag.xyz").read_bytes()).hexdigest() == job["result"]["sha256"]["result.xyz"]
 
@@ -123,8 +122,11 @@ class CuttingProxy:
         body = r.content
         if scope["path"].endswith("/result"):
             self.ranges.append(headers.get("range"))
-        out_headers = [(k.encode(), v.encode()) for k, v in r.headers.items()
-                       if k in ("content-length", "content-range", "etag", "content-type", "accept-ranges")]
+        out_headers = [
+            (k.encode(), v.encode())
+            for k, v in r.headers.items()
+            if k in ("content-length", "content-range", "etag", "content-type", "accept-ranges")
+        ]
         await send({"type": "http.response.start", "status": r.status_code, "headers": out_headers})
         if scope["path"].endswith("/result") and self.cuts:
             self.cuts -= 1
@@ -161,7 +163,7 @@ def test_a_download_that_does_not_match_its_checksum_fails_and_writes_nothing(ap
     job, _ = budget_job
     stored = api.storage_root / "jobs" / job["id"] / "result.xyz"
     original = stored.read_bytes()
-    stored.write_bytes(original[:-2] + b"9\n")           # the stored file rotted after its checksum was taken
+    stored.write_bytes(original[:-2] + b"9\n")  # the stored file rotted after its checksum was taken
     out = tmp_path / "dense.xyz"
     try:
         with SelfsampleClient(api.url, "test-key") as client, pytest.raises(ChecksumMismatch) as err:

@@ -22,8 +22,22 @@ from tests.support.waiting import wait_until
 
 pytestmark = pytest.mark.slow
 
-JOB_OPTIONS = ["--max-iterations", "12", "--min-iterations", "0", "--eval-interval", "4",
-               "--subset-size", "128", "--batch-size", "1", "--points", "3000", "--device", "cpu"]
+JOB_OPTIONS = [
+    "--max-iterations",
+    "12",
+    "--min-iterations",
+    "0",
+    "--eval-interval",
+    "4",
+    "--subset-size",
+    "128",
+    "--batch-size",
+    "1",
+    "--points",
+    "3000",
+    "--device",
+    "cpu",
+]
 
 
 def selfsample(*args: str) -> list[str]:
@@ -39,8 +53,13 @@ def served(tmp_path_factory):
     env = subprocess_env(settings)
     port = free_port()
     log = open(tmp / "serve.log", "wb")
-    proc = subprocess.Popen(selfsample("serve", "--port", str(port), "--workers", "1"),
-                            env=env, cwd=tmp, stdout=log, stderr=subprocess.STDOUT)
+    proc = subprocess.Popen(
+        selfsample("serve", "--port", str(port), "--workers", "1"),
+        env=env,
+        cwd=tmp,
+        stdout=log,
+        stderr=subprocess.STDOUT,
+    )
     url = f"http://127.0.0.1:{port}"
 
     def ready():
@@ -59,8 +78,9 @@ def served(tmp_path_factory):
 
 def _submit(served, *args: str, timeout: float = 180) -> subprocess.CompletedProcess:
     url, _, env, tmp = served
-    return subprocess.run(selfsample("submit", *args, "--server", url), env=env, cwd=tmp,
-                          capture_output=True, text=True, timeout=timeout)
+    return subprocess.run(
+        selfsample("submit", *args, "--server", url), env=env, cwd=tmp, capture_output=True, text=True, timeout=timeout
+    )
 
 
 def test_submit_wait_writes_the_result_file(served, tmp_path):
@@ -89,8 +109,7 @@ def test_submit_exits_non_zero_with_the_servers_reason(served, tmp_path):
     rejected = _submit(served, str(bad), "--api-key", "station-key", "--wait")
     assert rejected.returncode == 2
     assert "HTTP 422" in rejected.stderr and "bad.xyz" in rejected.stderr
-    bad_param = _submit(served, str(write_cube(tmp_path / "c.ply")), "--api-key", "station-key",
-                        "--mode", "blurry")
+    bad_param = _submit(served, str(write_cube(tmp_path / "c.ply")), "--api-key", "station-key", "--mode", "blurry")
     assert bad_param.returncode == 2 and "mode" in bad_param.stderr
     no_key = _submit(served, str(write_cube(tmp_path / "d.ply")))
     assert no_key.returncode == 2 and "API key" in no_key.stderr
@@ -101,8 +120,13 @@ def test_submit_retries_until_an_unreachable_server_gives_up(tmp_path):
     env = {k: v for k, v in os.environ.items() if not k.startswith("SELFSAMPLE_")}
     env["PYTHONPATH"] = str(REPO)
     started = time.monotonic()
-    done = subprocess.run(selfsample("submit", str(scan), "--server", f"http://127.0.0.1:{free_port()}",
-                                     "--retries", "2"), env=env, capture_output=True, text=True, timeout=60)
+    done = subprocess.run(
+        selfsample("submit", str(scan), "--server", f"http://127.0.0.1:{free_port()}", "--retries", "2"),
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert done.returncode == 3
     assert "did not answer after 3 tries" in done.stderr
     assert time.monotonic() - started >= 0.5  # it backed off between tries
@@ -113,15 +137,23 @@ def test_submit_refuses_an_output_it_cannot_write_before_any_upload(tmp_path, wh
     """One line and exit 2 at once: the server here is unreachable, so any upload try would exit 3."""
     scan = write_cube(tmp_path / "cube.ply")
     (tmp_path / "a-file").write_text("not a folder")
-    out = {"missing folder": tmp_path / "nowhere" / "out.ply", "under a file": tmp_path / "a-file" / "out.ply",
-           "a folder": tmp_path}[where]
+    out = {
+        "missing folder": tmp_path / "nowhere" / "out.ply",
+        "under a file": tmp_path / "a-file" / "out.ply",
+        "a folder": tmp_path,
+    }[where]
     env = {k: v for k, v in os.environ.items() if not k.startswith("SELFSAMPLE_")}
     env["PYTHONPATH"] = str(REPO)
-    done = subprocess.run(selfsample("submit", str(scan), "--server", f"http://127.0.0.1:{free_port()}",
-                                     "-o", str(out)), env=env, capture_output=True, text=True, timeout=60)
+    done = subprocess.run(
+        selfsample("submit", str(scan), "--server", f"http://127.0.0.1:{free_port()}", "-o", str(out)),
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert done.returncode == 2, done.stderr
     assert done.stderr.strip().count("\n") == 0 and f"cannot write {out}" in done.stderr
-    assert done.stdout == ""   # no job id: nothing was submitted
+    assert done.stdout == ""  # no job id: nothing was submitted
 
 
 def test_serve_restarts_a_worker_that_dies(served):

@@ -8,13 +8,12 @@ from __future__ import annotations
 import json
 import re
 import time
-from typing import Iterator
+from collections.abc import Iterator
 
 import pytest
 
-from service.cli import main as selfsample_main
 from selfsample.io import write_scan
-
+from service.cli import main as selfsample_main
 from tests.support import REPO
 from tests.support.jobs import TINY_JOB
 from tests.support.settings import fast_settings
@@ -27,9 +26,15 @@ SECRET = "deployment-webhook-secret-1"
 
 @pytest.fixture(scope="module")
 def service_settings(redis_server, tmp_path_factory):
-    return fast_settings(tmp_path_factory.mktemp("service"), redis_server.url,
-                         webhook_allowed_hosts="127.0.0.1", webhook_secret=SECRET,
-                         webhook_attempts=3, webhook_timeout=3, webhook_backoff=0.3)
+    return fast_settings(
+        tmp_path_factory.mktemp("service"),
+        redis_server.url,
+        webhook_allowed_hosts="127.0.0.1",
+        webhook_secret=SECRET,
+        webhook_attempts=3,
+        webhook_timeout=3,
+        webhook_backoff=0.3,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -82,8 +87,11 @@ def test_job_canceled_while_queued_is_announced_by_the_api(api, scan, receiver):
 def test_callback_host_not_allowed_is_refused_at_submission_with_the_reason(api, scan, tmp_path, capsys):
     with api.client() as c:
         total = c.get("/v1/jobs").json()["total"]
-        r = c.post("/v1/jobs", files={"file": ("cube.ply", scan)},
-                   data={**TINY_JOB, "callback_url": "http://169.254.169.254/latest/meta-data"})
+        r = c.post(
+            "/v1/jobs",
+            files={"file": ("cube.ply", scan)},
+            data={**TINY_JOB, "callback_url": "http://169.254.169.254/latest/meta-data"},
+        )
         assert r.status_code == 422
         (error,) = r.json()["errors"]
         assert error["loc"] == ["body", "callback_url"] and "'169.254.169.254' is not one" in error["msg"]
@@ -92,21 +100,45 @@ def test_callback_host_not_allowed_is_refused_at_submission_with_the_reason(api,
         assert ftp.status_code == 422 and ftp.json()["errors"][0]["loc"] == ["body", "callback_url"]
         cube = tmp_path / "cube.ply"
         cube.write_bytes(scan)
-        code = selfsample_main(["submit", str(cube), "--server", api.url, "--api-key", "test-key",
-                                "--callback-url", "http://station.elsewhere.example/hook"])
+        code = selfsample_main(
+            [
+                "submit",
+                str(cube),
+                "--server",
+                api.url,
+                "--api-key",
+                "test-key",
+                "--callback-url",
+                "http://station.elsewhere.example/hook",
+            ]
+        )
         assert code == 2
         assert "HTTP 422" in capsys.readouterr().err
         assert c.get("/v1/jobs").json()["total"] == total, "no job was created"
 
 
 def test_submit_with_callback_url_gets_a_notice_the_documented_check_verifies(
-        api, workers, scan, receiver, verify, tmp_path, capsys):
+    api, workers, scan, receiver, verify, tmp_path, capsys
+):
     workers.start()
     cube = tmp_path / "cube.ply"
     cube.write_bytes(scan)
     options = [f"--{k.replace('_', '-')}={v}" for k, v in TINY_JOB.items()]
-    code = selfsample_main(["submit", str(cube), "--server", api.url, "--api-key", "test-key", "--wait", "-q",
-                            "--callback-url", receiver.url(), *options])
+    code = selfsample_main(
+        [
+            "submit",
+            str(cube),
+            "--server",
+            api.url,
+            "--api-key",
+            "test-key",
+            "--wait",
+            "-q",
+            "--callback-url",
+            receiver.url(),
+            *options,
+        ]
+    )
     assert code == 0
     job_id = capsys.readouterr().out.split()[0]
     with api.client() as c:

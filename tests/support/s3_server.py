@@ -140,9 +140,7 @@ def start_seaweed(workdir: Path, *, timeout: float = 60.0) -> SeaweedS3:
     ]
     log_path = workdir / "weed.log"
     with open(log_path, "wb") as log:
-        process = subprocess.Popen(
-            args, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, cwd=workdir
-        )
+        process = subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, cwd=workdir)
     endpoint = f"http://127.0.0.1:{ports['s3.port']}"
     server = SeaweedS3(process, endpoint, data_dir, log_path, ports["admin.port.grpc"])
     try:
@@ -172,15 +170,11 @@ def _wait_ready(server: SeaweedS3, timeout: float) -> None:
     last_error: Exception | None = None
     while time.monotonic() < deadline:
         if server.process.poll() is not None:
-            raise RuntimeError(
-                f"weed mini exited with {server.process.returncode}:\n{server.log_tail()}"
-            )
+            raise RuntimeError(f"weed mini exited with {server.process.returncode}:\n{server.log_tail()}")
         try:
             client.list_buckets()
             return
         except Exception as exc:  # connection refused, 503 while the filer starts
             last_error = exc
             time.sleep(0.3)
-    raise RuntimeError(
-        f"weed mini did not answer S3 in {timeout:.0f}s ({last_error}):\n{server.log_tail()}"
-    )
+    raise RuntimeError(f"weed mini did not answer S3 in {timeout:.0f}s ({last_error}):\n{server.log_tail()}")

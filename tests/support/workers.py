@@ -89,8 +89,7 @@ class WorkerFactory:
         before = self._count(jobqueue)
         with open(log_path, "wb") as log:
             proc = subprocess.Popen(
-                [sys.executable, "-m", "rq.cli", "worker", "-c", "worker.rqconfig",
-                 "-w", "worker.rqworker.Worker"],
+                [sys.executable, "-m", "rq.cli", "worker", "-c", "worker.rqconfig", "-w", "worker.rqworker.Worker"],
                 env=subprocess_env(self.settings),
                 cwd=self.log_dir,
                 stdout=log,
@@ -100,8 +99,9 @@ class WorkerFactory:
         handle = WorkerProcess(proc, log_path)
         self.started.append(handle)
         if wait:
-            wait_until(lambda: self._count(jobqueue) > before or proc.poll() is not None, 60,
-                       what="the rq worker to register")
+            wait_until(
+                lambda: self._count(jobqueue) > before or proc.poll() is not None, 60, what="the rq worker to register"
+            )
             assert proc.poll() is None, handle.log()
         return handle
 

@@ -11,11 +11,10 @@ import uuid
 import pytest
 
 from selfsample.events import ProgressEvent, Stage, StopReason, training_progress
-from worker.records import JobRecords, JobState
-from worker.progress import JobReporter, progress_dict
-from worker.storage import LocalStorage
-
 from tests.support.settings import fast_settings
+from worker.progress import JobReporter, progress_dict
+from worker.records import JobRecords, JobState
+from worker.storage import LocalStorage
 
 
 class Clock:
@@ -28,8 +27,9 @@ class Clock:
 
 @pytest.fixture
 def setup(redis_server, tmp_path):
-    settings = fast_settings(tmp_path, redis_server.url, progress_interval=1.0,
-                             cancel_poll_seconds=0.5, checkpoint_sync_seconds=10.0)
+    settings = fast_settings(
+        tmp_path, redis_server.url, progress_interval=1.0, cancel_poll_seconds=0.5, checkpoint_sync_seconds=10.0
+    )
     records = JobRecords(redis_server.client(), prefix=f"t{uuid.uuid4().hex[:8]}")
     job_id = uuid.uuid4().hex
     records.create(job_id, params={}, input={})
@@ -38,8 +38,15 @@ def setup(redis_server, tmp_path):
     clock = Clock()
     ckpt = tmp_path / "work" / "checkpoint.pt"
     ckpt.parent.mkdir(parents=True)
-    reporter = JobReporter(records, job_id, storage, settings, checkpoint_path=ckpt,
-                           checkpoint_key=f"jobs/{job_id}/checkpoint.pt", clock=clock)
+    reporter = JobReporter(
+        records,
+        job_id,
+        storage,
+        settings,
+        checkpoint_path=ckpt,
+        checkpoint_key=f"jobs/{job_id}/checkpoint.pt",
+        clock=clock,
+    )
     return reporter, records, job_id, storage, clock, ckpt
 
 
@@ -105,8 +112,17 @@ def test_the_stored_share_is_the_time_share_when_the_budget_binds(setup):
     """230 s into a 300 s budget at 14 of 20000 iterations reads 77%, not 0.07%."""
     reporter, records, job_id, _, _, _ = setup
     fraction, remaining = training_progress(14, 20000, 230.0, 300.0, 230.0 / 14)
-    reporter(ProgressEvent(stage=Stage.training, iteration=14, max_iterations=20000, elapsed=230.0,
-                           remaining=remaining, time_budget=300.0, fraction=fraction))
+    reporter(
+        ProgressEvent(
+            stage=Stage.training,
+            iteration=14,
+            max_iterations=20000,
+            elapsed=230.0,
+            remaining=remaining,
+            time_budget=300.0,
+            fraction=fraction,
+        )
+    )
     progress = records.get(job_id).progress
     assert progress["fraction"] == pytest.approx(230 / 300)
     assert progress["remaining"] == pytest.approx(70.0)

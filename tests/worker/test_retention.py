@@ -126,10 +126,17 @@ def test_a_job_whose_files_cannot_be_removed_keeps_its_record_for_the_next_sweep
     from worker.storage_s3 import S3Storage
 
     job_id = _job(records, storage)
-    unreachable = S3Storage("s3://jobs/deploy", client=boto3.client(
-        "s3", endpoint_url=f"http://127.0.0.1:{free_port()}", region_name="us-east-1",
-        aws_access_key_id="x", aws_secret_access_key="y",
-        config=Config(retries={"max_attempts": 1}, connect_timeout=2, read_timeout=2)))
+    unreachable = S3Storage(
+        "s3://jobs/deploy",
+        client=boto3.client(
+            "s3",
+            endpoint_url=f"http://127.0.0.1:{free_port()}",
+            region_name="us-east-1",
+            aws_access_key_id="x",
+            aws_secret_access_key="y",
+            config=Config(retries={"max_attempts": 1}, connect_timeout=2, read_timeout=2),
+        ),
+    )
     report = sweep(records, unreachable, 1.0, now=time.time() + 2 * DAY)
     assert report.expired == [] and "storage failed" in report.failed[job_id]
     assert records.get(job_id) is not None and read_tombstone(records, job_id) is None
@@ -144,8 +151,9 @@ def test_tombstones_expire_on_their_own(records, storage):
 
 
 def test_periodic_sweep_runs_once_per_interval_across_workers(redis_server, tmp_path):
-    settings = fast_settings(tmp_path, redis_server.url, redis_prefix=f"p{uuid.uuid4().hex[:8]}",
-                             retention_days=1, gc_interval=60)
+    settings = fast_settings(
+        tmp_path, redis_server.url, redis_prefix=f"p{uuid.uuid4().hex[:8]}", retention_days=1, gc_interval=60
+    )
     conn = redis_server.client()
     assert periodic_sweep(conn, settings) is not None
     assert periodic_sweep(conn, settings) is None, "another worker's turn within the interval"
@@ -159,8 +167,14 @@ def test_periodic_sweep_runs_once_per_interval_across_workers(redis_server, tmp_
 @pytest.fixture(scope="module")
 def service_settings(redis_server, tmp_path_factory):
     """A retention of about a second, swept every second: the worker test waits seconds, not days."""
-    return fast_settings(tmp_path_factory.mktemp("retention"), redis_server.url, redis_prefix="retention",
-                         queue_name="retention", retention_days=1.2e-5, gc_interval=1)
+    return fast_settings(
+        tmp_path_factory.mktemp("retention"),
+        redis_server.url,
+        redis_prefix="retention",
+        queue_name="retention",
+        retention_days=1.2e-5,
+        gc_interval=1,
+    )
 
 
 def _deployed(settings) -> tuple[JobRecords, LocalStorage]:
@@ -184,8 +198,14 @@ def gc_settings(service_settings):
 
 
 def _gc(settings, *args: str, **env: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "service.cli", "gc", *args], cwd=REPO,
-                          env={**subprocess_env(settings), **env}, capture_output=True, text=True, timeout=120)
+    return subprocess.run(
+        [sys.executable, "-m", "service.cli", "gc", *args],
+        cwd=REPO,
+        env={**subprocess_env(settings), **env},
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
 
 
 def test_gc_command_lists_with_dry_run_then_removes_what_is_due(gc_settings):

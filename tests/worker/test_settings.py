@@ -37,8 +37,14 @@ def test_retention_defaults_to_seven_days_and_zero_means_off():
 
 
 def test_to_env_round_trips(monkeypatch, tmp_path):
-    original = Settings(api_keys="k1,k2", admin_keys="op", redis_url="redis://h:1/0", work_dir=tmp_path,
-                        allow_anonymous=True, retention_days=0.5)
+    original = Settings(
+        api_keys="k1,k2",
+        admin_keys="op",
+        redis_url="redis://h:1/0",
+        work_dir=tmp_path,
+        allow_anonymous=True,
+        retention_days=0.5,
+    )
     for name, value in original.to_env().items():
         monkeypatch.setenv(name, value)
     assert Settings() == original
@@ -55,9 +61,13 @@ def test_worker_class_bounds_abandoned_job_detection_by_the_settings(redis_serve
     try:
         conn = redis_server.client()
         # what `rq worker` passes when no flags are given: RQ's defaults
-        w = Worker(["q"], connection=conn, worker_ttl=defaults.DEFAULT_WORKER_TTL,
-                   maintenance_interval=defaults.DEFAULT_MAINTENANCE_TASK_INTERVAL,
-                   job_monitoring_interval=defaults.DEFAULT_JOB_MONITORING_INTERVAL)
+        w = Worker(
+            ["q"],
+            connection=conn,
+            worker_ttl=defaults.DEFAULT_WORKER_TTL,
+            maintenance_interval=defaults.DEFAULT_MAINTENANCE_TASK_INTERVAL,
+            job_monitoring_interval=defaults.DEFAULT_JOB_MONITORING_INTERVAL,
+        )
         assert (w.job_monitoring_interval, w.maintenance_interval, w.worker_ttl) == (4, 9, 24)
         assert w.dequeue_timeout == 9  # an idle worker sweeps every maintenance interval
         job = Job.create("worker.job.run_job", args=("x",), connection=conn, timeout=3600)

@@ -88,9 +88,7 @@ def test_file_larger_than_the_multipart_threshold_goes_up_in_parts_intact(
     assert _sha256(dst) == _sha256(src)
 
 
-def test_keys_are_objects_under_the_url_prefix(
-    store: S3Storage, s3_server: SeaweedS3, bucket: str
-):
+def test_keys_are_objects_under_the_url_prefix(store: S3Storage, s3_server: SeaweedS3, bucket: str):
     store.put_bytes("job7/record.json", b"{}")
     listing = s3_server.client().list_objects_v2(Bucket=bucket)
     assert [o["Key"] for o in listing["Contents"]] == ["deploy/jobs/job7/record.json"]
@@ -121,9 +119,7 @@ def test_exists_follows_the_object(store: S3Storage):
     assert not store.exists("job3"), "a prefix is not an object"
 
 
-def test_missing_key_is_file_not_found_and_get_file_leaves_nothing_behind(
-    store: S3Storage, tmp_path: Path
-):
+def test_missing_key_is_file_not_found_and_get_file_leaves_nothing_behind(store: S3Storage, tmp_path: Path):
     with pytest.raises(FileNotFoundError, match="job4/none.ply"):
         store.get_file("job4/none.ply", tmp_path / "out.ply")
     assert list(tmp_path.iterdir()) == [], "no partial or temporary file is left"
@@ -144,9 +140,7 @@ def test_delete_prefix_removes_the_job_but_spares_a_job_with_a_longer_id(store: 
     store.delete_prefix("job-that-never-was")  # a no-op, not an error
 
 
-def test_delete_prefix_removes_more_objects_than_one_listing_page(
-    store: S3Storage, s3_server: SeaweedS3, bucket: str
-):
+def test_delete_prefix_removes_more_objects_than_one_listing_page(store: S3Storage, s3_server: SeaweedS3, bucket: str):
     keys = [f"job5/chunks/{i:04d}" for i in range(1005)]  # S3 pages and deletes by 1000
     with ThreadPoolExecutor(max_workers=8) as pool:
         list(pool.map(lambda k: store.put_bytes(k, b"."), keys))
@@ -167,9 +161,7 @@ def test_key_escaping_the_prefix_is_refused_before_any_request(store: S3Storage,
         store.put_bytes(key, b"x")
 
 
-def test_wrong_secret_is_a_storage_error_with_the_servers_reason(
-    s3_server: SeaweedS3, bucket: str
-):
+def test_wrong_secret_is_a_storage_error_with_the_servers_reason(s3_server: SeaweedS3, bucket: str):
     store = S3Storage(f"s3://{bucket}", client=s3_server.client(secret_key="not-the-secret"))
     with pytest.raises(StorageError, match="SignatureDoesNotMatch"):
         store.put_bytes("job/x", b"x")
@@ -181,9 +173,7 @@ def test_missing_bucket_is_a_storage_error_naming_it(s3_server: SeaweedS3):
         store.put_bytes("job/x", b"x")
 
 
-@pytest.mark.parametrize(
-    "url", ["s3://", "s3:///jobs", "s3://bucket/jobs?versioning=1", "s3://bucket/../up"]
-)
+@pytest.mark.parametrize("url", ["s3://", "s3:///jobs", "s3://bucket/jobs?versioning=1", "s3://bucket/../up"])
 def test_malformed_s3_url_is_a_storage_error(url: str):
     with pytest.raises(StorageError):
         S3Storage(url, client=object())
@@ -206,9 +196,7 @@ def test_explicit_endpoint_wins_over_the_environment(
     assert store.exists("job9/input.xyz")
 
 
-def test_unreachable_endpoint_is_a_storage_error_not_a_traceback(
-    aws_env: None, monkeypatch: pytest.MonkeyPatch
-):
+def test_unreachable_endpoint_is_a_storage_error_not_a_traceback(aws_env: None, monkeypatch: pytest.MonkeyPatch):
     monkeypatch.setenv("AWS_ENDPOINT_URL_S3", "http://127.0.0.1:9")  # discard port: refused
     monkeypatch.setenv("AWS_MAX_ATTEMPTS", "1")
     store = open_storage("s3://jobs/x")

@@ -13,19 +13,18 @@ import json
 import threading
 import time
 import uuid
-from typing import Iterator
+from collections.abc import Iterator
 
 import pytest
 from pydantic import ValidationError
 from rq.job import Job
 
 from selfsample.params import JobParams
+from tests.support.waiting import wait_until
+from tests.support.webhook_receiver import Receiver
 from worker import webhooks
 from worker.records import JobRecords, JobState
 from worker.settings import Settings, get_settings
-
-from tests.support.waiting import wait_until
-from tests.support.webhook_receiver import Receiver
 
 SECRET = "worker-side-test-secret"
 
@@ -43,8 +42,13 @@ def records(redis_server) -> JobRecords:
 
 
 def settings(**overrides) -> Settings:
-    values = dict(webhook_allowed_hosts="127.0.0.1", webhook_secret=SECRET, webhook_attempts=3,
-                  webhook_timeout=1.0, webhook_backoff=0.05)
+    values = dict(
+        webhook_allowed_hosts="127.0.0.1",
+        webhook_secret=SECRET,
+        webhook_attempts=3,
+        webhook_timeout=1.0,
+        webhook_backoff=0.05,
+    )
     return Settings(**{**values, **overrides})
 
 
@@ -57,8 +61,13 @@ def ended_job(records: JobRecords, url: str | None, state: JobState = JobState.s
     return job_id
 
 
-RESULT = {"points": 3000, "input_points": 2000, "iterations": 12, "stop_reason": "max_iterations",
-          "files": {"result.ply": {"key": "jobs/x/result.ply", "bytes": 4096}}}
+RESULT = {
+    "points": 3000,
+    "input_points": 2000,
+    "iterations": 12,
+    "stop_reason": "max_iterations",
+    "files": {"result.ply": {"key": "jobs/x/result.ply", "bytes": 4096}},
+}
 
 
 def test_notice_is_signed_over_the_timestamp_and_the_exact_body(records, receiver):
@@ -166,8 +175,11 @@ def test_a_job_whose_worker_is_lost_for_good_is_announced_as_failed(redis_server
         job_id = ended_job(lost, receiver.url(), state=JobState.training)
         job = Job.create("worker.job.run_job", args=(job_id,), id=job_id, connection=conn)  # no retries left
         record_worker_loss(conn, job, "the process training this job was killed")
-        wait_until(lambda: (lost.get(job_id).webhook or {}).get("status") == "delivered", 10,
-                   what="the delivery from the worker-loss path")
+        wait_until(
+            lambda: (lost.get(job_id).webhook or {}).get("status") == "delivered",
+            10,
+            what="the delivery from the worker-loss path",
+        )
     finally:
         get_settings.cache_clear()
     body = json.loads(receiver.posts()[0].body)

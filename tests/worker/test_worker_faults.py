@@ -16,14 +16,13 @@ import pytest
 from redis import Redis
 
 from selfsample.params import JobParams
+from tests.support.jobs import TINY_JOB
+from tests.support.shapes import write_cube
+from tests.support.waiting import wait_until
 from worker.keys import CHECKPOINT, job_key
 from worker.records import JobRecords, JobState
 from worker.storage import open_storage
 from worker.submission import create_job
-
-from tests.support.jobs import TINY_JOB
-from tests.support.shapes import write_cube
-from tests.support.waiting import wait_until
 
 pytestmark = pytest.mark.slow
 
@@ -41,8 +40,13 @@ def submit(stack, settings, tmp_path: Path, fields: dict) -> str:
     scan = write_cube(tmp_path / f"{uuid.uuid4().hex}.ply")
     job_id = uuid.uuid4().hex
     create_job(
-        conn, records, storage, settings,
-        job_id=job_id, input_path=scan, fmt="ply",
+        conn,
+        records,
+        storage,
+        settings,
+        job_id=job_id,
+        input_path=scan,
+        fmt="ply",
         params=JobParams.model_validate(fields),
         input_info={"filename": scan.name, "points": 2000},
     )
@@ -56,16 +60,16 @@ def wait_for_checkpoint(stack, job_id: str, min_iteration: int = 10):
     def ready():
         record = records.get(job_id)
         it = (record.progress or {}).get("iteration", 0)
-        return record.state == JobState.training and it >= min_iteration and storage.exists(
-            job_key(job_id, CHECKPOINT))
+        return record.state == JobState.training and it >= min_iteration and storage.exists(job_key(job_id, CHECKPOINT))
 
     wait_until(ready, 120, interval=0.1, what="a stored checkpoint")
 
 
 def wait_done(stack, job_id: str, timeout: float):
     _, records, _ = stack
-    return wait_until(lambda: (r := records.get(job_id)) and r.state.terminal and r, timeout,
-                      what=f"job {job_id} to finish")
+    return wait_until(
+        lambda: (r := records.get(job_id)) and r.state.terminal and r, timeout, what=f"job {job_id} to finish"
+    )
 
 
 def test_job_survives_kill_9_of_its_worker_and_resumes_from_checkpoint(stack, service_settings, workers, tmp_path):
@@ -78,11 +82,16 @@ def test_job_survives_kill_9_of_its_worker_and_resumes_from_checkpoint(stack, se
 
     workers.start()
     _, records, storage = stack
-    wait_until(lambda: records.get(job_id).attempts >= 2, service_settings.abandoned_after() + 30,
-               what="the abandoned job to start again")
+    wait_until(
+        lambda: records.get(job_id).attempts >= 2,
+        service_settings.abandoned_after() + 30,
+        what="the abandoned job to start again",
+    )
     detected_after = time.monotonic() - killed_at
-    print(f"\nre-queued and restarted {detected_after:.1f} s after kill -9 "
-          f"(bound: {service_settings.abandoned_after()} s + worker start)")
+    print(
+        f"\nre-queued and restarted {detected_after:.1f} s after kill -9 "
+        f"(bound: {service_settings.abandoned_after()} s + worker start)"
+    )
     record = wait_done(stack, job_id, 120)
 
     assert record.state == JobState.succeeded, record.error
@@ -112,9 +121,7 @@ def test_killed_job_process_is_retried_at_once_by_its_live_worker(stack, service
     assert "was killed" in " ".join(e["message"] or "" for e in record.log)
 
 
-def test_orphaned_job_process_steps_aside_when_a_new_attempt_takes_over(
-    stack, service_settings, workers, tmp_path
-):
+def test_orphaned_job_process_steps_aside_when_a_new_attempt_takes_over(stack, service_settings, workers, tmp_path):
     """Only the worker parent dies: its job process, in its own process group, runs on
     without heartbeats. Once the job is re-queued and restarted, the orphan must stop
     rather than race the new attempt."""
@@ -128,8 +135,9 @@ def test_orphaned_job_process_steps_aside_when_a_new_attempt_takes_over(
     parent.proc.wait(10)
     workers.start()
     _, records, _ = stack
-    wait_until(lambda: records.get(job_id).attempts >= 2, service_settings.abandoned_after() + 30,
-               what="the second attempt")
+    wait_until(
+        lambda: records.get(job_id).attempts >= 2, service_settings.abandoned_after() + 30, what="the second attempt"
+    )
     wait_until(lambda: not _alive(orphan), 30, what="the orphaned job process to stop")
     record = records.get(job_id)
     assert record.attempts == 2 and not record.cancel_requested and not record.state.terminal
@@ -164,15 +172,20 @@ def test_job_past_the_timeout_fails_with_a_reason(service_settings, tmp_path_fac
     from tests.support.settings import fast_settings
     from tests.support.workers import WorkerFactory
 
-    settings = fast_settings(tmp_path_factory.mktemp("timeout"), redis_server.url,
-                             job_timeout=4, queue_name="short", max_retries=0)
+    settings = fast_settings(
+        tmp_path_factory.mktemp("timeout"), redis_server.url, job_timeout=4, queue_name="short", max_retries=0
+    )
     conn = Redis.from_url(settings.redis_url)
     stack = (conn, JobRecords(conn, settings.redis_prefix), open_storage(settings.storage_url))
     factory = WorkerFactory(settings, tmp_path_factory.mktemp("timeout-workers"))
     try:
         factory.start()
-        job_id = submit(stack, settings, tmp_path_factory.mktemp("scan"),
-                        {**TINY_JOB, "max_iterations": "100000", "time_budget": "3600"})
+        job_id = submit(
+            stack,
+            settings,
+            tmp_path_factory.mktemp("scan"),
+            {**TINY_JOB, "max_iterations": "100000", "time_budget": "3600"},
+        )
         from rq.job import Job
 
         assert Job.fetch(job_id, connection=conn).timeout == 4

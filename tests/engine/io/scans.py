@@ -67,4 +67,3 @@ def expect_error(path: Path, *phrases: str, **kwargs) -> str:
     for phrase in phrases:
         assert phrase in message, f"{phrase!r} not in {message!r}"
     return message
-

@@ -55,4 +55,3 @@ def test_write_that_fails_midway_keeps_the_old_file_and_leaves_no_temp(tmp_path,
     assert "cannot write" in run.stdout
     assert [p.name for p in tmp_path.iterdir()] == [name]
     assert target.read_text() == "old contents\n"
-

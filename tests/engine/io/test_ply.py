@@ -11,8 +11,9 @@ from selfsample.io import read_scan, write_scan
 from tests.engine.io.scans import N, cloud, expect_error, unit_normals, write_ply
 
 
-@pytest.mark.parametrize("text,byte_order", [(True, "="), (False, "<"), (False, ">")],
-                         ids=["ascii", "binary_le", "binary_be"])
+@pytest.mark.parametrize(
+    "text,byte_order", [(True, "="), (False, "<"), (False, ">")], ids=["ascii", "binary_le", "binary_be"]
+)
 @pytest.mark.parametrize("coord", ["f4", "f8"], ids=["float", "double"])
 def test_read_ply_every_encoding_and_coordinate_type_gives_the_written_points(tmp_path, text, byte_order, coord):
     points = cloud()
@@ -25,13 +26,13 @@ def test_read_ply_every_encoding_and_coordinate_type_gives_the_written_points(tm
     assert result.normals is None
 
 
-@pytest.mark.parametrize("text,byte_order", [(True, "="), (False, "<"), (False, ">")],
-                         ids=["ascii", "binary_le", "binary_be"])
+@pytest.mark.parametrize(
+    "text,byte_order", [(True, "="), (False, "<"), (False, ">")], ids=["ascii", "binary_le", "binary_be"]
+)
 def test_read_ply_keeps_normals_and_ignores_colours_intensity_and_faces(tmp_path, text, byte_order):
     points, normals = cloud(), unit_normals()
     path = tmp_path / "scan.ply"
-    write_ply(path, points, text=text, byte_order=byte_order, normals=normals,
-              colours=True, intensity=True, faces=True)
+    write_ply(path, points, text=text, byte_order=byte_order, normals=normals, colours=True, intensity=True, faces=True)
     result = read_scan(path)
     np.testing.assert_allclose(result.points, points.astype("f4"), rtol=1e-6)
     assert result.normals is not None
@@ -118,15 +119,17 @@ def test_write_ply_extra_properties_keep_their_values_and_types(tmp_path):
     points = cloud()
     labels = np.arange(N) % 2 == 0
     score = np.linspace(0.0, 1.0, N)
-    path = write_scan(tmp_path / "labels.ply", points, extra={"label": labels, "score": score,
-                                                             "cluster": np.arange(N, dtype=np.int64)})
+    path = write_scan(
+        tmp_path / "labels.ply",
+        points,
+        extra={"label": labels, "score": score, "cluster": np.arange(N, dtype=np.int64)},
+    )
     vertex = plyfile.PlyData.read(str(path))["vertex"]
     assert vertex["label"].dtype == np.uint8
     np.testing.assert_array_equal(vertex["label"], labels.astype(np.uint8))
     np.testing.assert_allclose(vertex["score"], score)
     assert vertex["cluster"].dtype == np.uint16
     np.testing.assert_array_equal(vertex["cluster"], np.arange(N))
-
 
 
 @pytest.mark.filterwarnings("error")

@@ -101,4 +101,3 @@ def test_write_refuses_nan_points_and_leaves_nothing(tmp_path):
 
 def test_point_cloud_length_is_its_point_count():
     assert len(PointCloud(points=np.zeros((4, 3)))) == 4
-

@@ -128,7 +128,6 @@ def test_write_xyz_refuses_extra_properties(tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
-
 @pytest.mark.filterwarnings("error")
 def test_comment_and_blank_lines_among_the_rows_raise_no_numpy_warning(tmp_path):
     """numpy notes each line without data when reading is capped at a number of rows (as it always is here)."""
