@@ -34,8 +34,10 @@ RUN pip install --index-url "${TORCH_INDEX_URL}" "torch==${TORCH_VERSION}"
 
 # The project itself, with boto3 for s3:// storage.  The build context is
 # bind-mounted, so no source tree or build directory is left in a layer.
+# constraints.txt pins what the tests passed with (its torch==2.13.0 also
+# admits the variant's 2.13.0+cpu / +cu128 build installed above).
 RUN --mount=type=bind,source=.,target=/src,rw \
-    pip install "/src[s3]" \
+    pip install -c /src/constraints.txt "/src[s3]" \
     && python -c "import selfsample, worker.rqworker, service"
 
 RUN useradd --create-home --uid 10001 --user-group selfsample \

@@ -31,7 +31,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from worker.settings import Settings, get_settings
+from pydantic import ValidationError
+
+from worker.settings import Settings, describe_invalid_settings, get_settings
 
 log = logging.getLogger("selfsample.serve")
 
@@ -291,7 +293,11 @@ def add_serve_parser(subparsers: Any) -> None:
 
 def run_serve(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    settings = get_settings()
+    try:
+        settings = get_settings()
+    except ValidationError as exc:
+        print(f"selfsample serve: invalid settings: {describe_invalid_settings(exc)}", file=sys.stderr)
+        return 2
     if args.workers < 0:
         print("selfsample serve: --workers must be 0 or more", file=sys.stderr)
         return 2

@@ -20,7 +20,7 @@ from redis.exceptions import RedisError
 
 from worker.records import JobRecords
 from worker.retention import sweep
-from worker.settings import get_settings
+from worker.settings import describe_invalid_settings, get_settings
 from worker.storage import StorageError, open_storage
 
 
@@ -63,8 +63,7 @@ def run_gc(args: argparse.Namespace) -> int:
     try:
         settings = get_settings()
     except ValidationError as exc:
-        reasons = "; ".join(f"SELFSAMPLE_{'.'.join(map(str, e['loc'])).upper()}: {e['msg']}" for e in exc.errors())
-        print(f"selfsample gc: invalid settings: {reasons}", file=sys.stderr)
+        print(f"selfsample gc: invalid settings: {describe_invalid_settings(exc)}", file=sys.stderr)
         return 2
     if not settings.redis_url:
         print(

@@ -12,7 +12,7 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import Field, SecretStr, field_validator, model_validator
+from pydantic import Field, SecretStr, ValidationError, field_validator, model_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 
@@ -148,3 +148,8 @@ class Settings(BaseSettings):
 def get_settings() -> Settings:
     """Settings from the environment, read once per process."""
     return Settings()
+
+
+def describe_invalid_settings(exc: ValidationError) -> str:
+    """One line naming each bad environment variable, for a command to print instead of a traceback."""
+    return "; ".join(f"SELFSAMPLE_{'.'.join(map(str, e['loc'])).upper()}: {e['msg']}" for e in exc.errors())

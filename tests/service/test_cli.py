@@ -3,6 +3,7 @@ one program, run as a user runs it (a real subprocess) or parsed as it would par
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import tomllib
@@ -68,3 +69,14 @@ def test_callback_url_is_a_submit_option_but_not_a_consolidate_one():
     assert submit.callback_url == "http://station/hook"
     with pytest.raises(SystemExit):
         build_parser().parse_args(["consolidate", "scan.ply", "-o", "out.ply", "--callback-url", "http://s/"])
+
+
+@pytest.mark.parametrize("command", ["serve", "gc"])
+def test_invalid_settings_name_the_variable_in_one_line_and_exit_2(command):
+    env = {**os.environ, "SELFSAMPLE_RETENTION_DAYS": "-1"}
+    r = subprocess.run(
+        [sys.executable, "-m", "service.cli", command], cwd=REPO, capture_output=True, text=True, timeout=120, env=env
+    )
+    assert r.returncode == 2
+    assert "Traceback" not in r.stderr
+    assert f"selfsample {command}: invalid settings: SELFSAMPLE_RETENTION_DAYS" in r.stderr
