@@ -1,4 +1,4 @@
-"""End to end: the method works on a noisy cube in a few hundred iterations.
+"""End to end: the method works on a noisy cube in about a hundred iterations.
 
 The cube has a known surface, so "better" is measured, not eyeballed:
 distance of every output point to the true surface, and the share of
@@ -15,6 +15,9 @@ from selfsample.pipeline import consolidate
 from tests.support.shapes import cube_distance, cube_surface, near_edge_share
 
 NOISE = 0.02
+# Enough to pass with a margin (at 120 on fp32: mean distance 0.58x the input's in denoise
+# mode, 2.0x the input's near-edge share in sharp mode, against the 0.9x and 1.3x asked).
+TRAIN_ITERATIONS = 120
 
 
 @pytest.fixture(scope="module")
@@ -31,7 +34,7 @@ def run(points: np.ndarray, mode: str, iterations: int):
 
 
 def test_denoise_brings_points_closer_to_the_true_surface(noisy_cube):
-    result, events = run(noisy_cube, "denoise", 300)
+    result, events = run(noisy_cube, "denoise", TRAIN_ITERATIONS)
     d_in, d_out = cube_distance(noisy_cube), cube_distance(result.points)
     assert d_out.mean() < 0.9 * d_in.mean()
     assert np.percentile(d_out, 95) < np.percentile(d_in, 95)
@@ -42,7 +45,7 @@ def test_denoise_brings_points_closer_to_the_true_surface(noisy_cube):
 
 
 def test_sharp_mode_puts_more_points_on_edges_and_stays_on_the_surface(noisy_cube):
-    result, _ = run(noisy_cube, "sharp", 300)
+    result, _ = run(noisy_cube, "sharp", TRAIN_ITERATIONS)
     assert result.balanced
     d_in, d_out = cube_distance(noisy_cube), cube_distance(result.points)
     assert d_out.mean() < d_in.mean()
