@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from service.client import ApiError, ChecksumMismatch, JobFailed, SelfsampleClient, Unreachable
+from worker.keys import result_name
 
 # The exit statuses a station's script can branch on.
 EXIT_OK = 0
@@ -71,7 +72,7 @@ def run_submit(args: argparse.Namespace) -> int:
             if args.output:
                 checksums = (job.get("result") or {}).get("sha256") or {}
                 fmt = args.format or ("xyz" if args.output.suffix.lower() in (".xyz", ".txt", ".pts") else "ply")
-                out = client.download(job["id"], args.output, fmt, sha256=checksums.get(f"result.{fmt}"))
+                out = client.download(job["id"], args.output, fmt, sha256=checksums.get(result_name(fmt)))
                 print(f"wrote {out}", file=sys.stderr)
             return EXIT_OK
     except CliError as exc:

@@ -50,8 +50,9 @@ def test_progress_while_training_is_the_share_of_the_time_budget(budget_job):
     assert late, seen
     for p in late:
         assert p["iteration"] / p["max_iterations"] < 0.05  # by iterations it would read ~0%
-        assert p["fraction"] == pytest.approx(p["elapsed"] / BUDGET, abs=1e-6)
-        assert p["remaining"] == pytest.approx(BUDGET - p["elapsed"], abs=1e-6)
+        # the step that crosses the budget can report elapsed a little past it: the share stops at 1
+        assert p["fraction"] == pytest.approx(min(p["elapsed"] / BUDGET, 1.0), abs=1e-6)
+        assert p["remaining"] == pytest.approx(max(BUDGET - p["elapsed"], 0.0), abs=1e-6)
         assert p["time_budget"] == BUDGET
     assert job["progress"]["fraction"] == 1.0 and job["progress"]["remaining"] == 0.0
 
