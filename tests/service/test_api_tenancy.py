@@ -177,10 +177,12 @@ def test_without_keys_every_job_is_anonymous_and_visible(service_settings, owned
             assert listed["scope"] == "all"
             assert {job["id"], owned_job["id"]} <= {j["id"] for j in listed["items"]}
             assert c.get(f"/v1/jobs/{owned_job['id']}/result").status_code == 200
+            # nothing more to learn from training it: stop it, so the module's worker is free
+            assert c.post(f"/v1/jobs/{job['id']}/cancel").status_code in (200, 202)
             wait_until(
-                lambda: c.get(f"/v1/jobs/{job['id']}").json()["state"] == "succeeded",
+                lambda: c.get(f"/v1/jobs/{job['id']}").json()["state"] in ("canceled", "succeeded"),
                 120,
-                what="the anonymous job to finish",
+                what="the anonymous job to end",
             )
     finally:
         stop_app(live)
