@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from selfsample.options import CliError, check_writable
 from service.client import ApiError, ChecksumMismatch, JobFailed, SelfsampleClient, Unreachable
 from worker.keys import result_name
 
@@ -51,13 +52,22 @@ def add_submit_parser(subparsers: Any) -> None:
     p.set_defaults(func=run_submit, _job_fields=names)
 
 
+# The failures reported as their own message, and the exit status each gives.
+_EXIT_FOR: dict[type[BaseException], int] = {
+    CliError: EXIT_REJECTED,
+    FileNotFoundError: EXIT_REJECTED,
+    ChecksumMismatch: EXIT_CORRUPT,
+    JobFailed: EXIT_JOB_FAILED,
+    Unreachable: EXIT_UNREACHABLE,
+    TimeoutError: EXIT_UNREACHABLE,
+}
+
+
 def run_submit(args: argparse.Namespace) -> int:
     if not args.server:
         print("selfsample submit: --server URL is required (or set SELFSAMPLE_SERVER)", file=sys.stderr)
         return EXIT_REJECTED
     params = {name: getattr(args, name) for name in args._job_fields if getattr(args, name) is not None}
-    from selfsample.options import CliError, check_writable
-
     try:
         if args.output:
             check_writable(args.output)  # before the upload: the result must have somewhere to go
@@ -75,24 +85,12 @@ def run_submit(args: argparse.Namespace) -> int:
                 out = client.download(job["id"], args.output, fmt, sha256=checksums.get(result_name(fmt)))
                 print(f"wrote {out}", file=sys.stderr)
             return EXIT_OK
-    except CliError as exc:
-        print(f"selfsample submit: {exc}", file=sys.stderr)
-        return EXIT_REJECTED
-    except ChecksumMismatch as exc:
-        print(f"selfsample submit: {exc}", file=sys.stderr)
-        return EXIT_CORRUPT
-    except FileNotFoundError as exc:
-        print(f"selfsample submit: {exc}", file=sys.stderr)
-        return EXIT_REJECTED
     except ApiError as exc:
         print(f"selfsample submit: the server refused (HTTP {exc.status}): {exc.reason}", file=sys.stderr)
         return EXIT_REJECTED
-    except JobFailed as exc:
+    except tuple(_EXIT_FOR) as exc:
         print(f"selfsample submit: {exc}", file=sys.stderr)
-        return EXIT_JOB_FAILED
-    except (Unreachable, TimeoutError) as exc:
-        print(f"selfsample submit: {exc}", file=sys.stderr)
-        return EXIT_UNREACHABLE
+        return next(code for kind, code in _EXIT_FOR.items() if isinstance(exc, kind))
     except KeyboardInterrupt:
         print("selfsample submit: interrupted; the job keeps running on the server", file=sys.stderr)
         return 130
