@@ -17,8 +17,9 @@ Learning rates, subset sizes and batch sizes are scaled for the CPU-first
 network in :mod:`selfsample.network` and were tuned with the benchmarks in
 ``benchmarks/`` (see the README's figures), not copied from the demos. The
 post-processing defaults (outlier removal, the bilateral post-filter in
-denoise mode only, density evening in sparse mode, plain Chamfer, the cosine
-schedule) were chosen on the learning curves of
+denoise mode only, density evening in sparse mode, the plane Chamfer loss in
+the noisy modes and plain distances in sparse mode, sharp mode's doubled
+synthesis subsets, the cosine schedule) were chosen on the learning curves of
 ``benchmarks/quality/curve.py`` (``benchmarks/quality/CURVES.md``).
 """
 
@@ -41,7 +42,7 @@ class Mode(str, Enum):
 
 DeviceName = Literal["auto", "cpu", "cuda"]
 PostFilter = Literal["none", "bilateral"]
-ChamferKind = Literal["squared", "plain"]
+ChamferKind = Literal["squared", "plain", "plane"]
 LrSchedule = Literal["constant", "cosine"]
 
 
@@ -58,18 +59,29 @@ class ModeDefaults(BaseModel):
     post_filter: PostFilter = "none"
     post_filter_passes: int = 1
     even_density: bool = False
+    chamfer: ChamferKind = "plain"
+    synthesis_factor: float = 1.0
 
 
 MODE_DEFAULTS: dict[Mode, ModeDefaults] = {
     # Sharp mode leaves the post-filter off: bilateral projection raises the
     # precision of the output but pulls points off the edges (edge recall
     # 0.85 -> 0.71 on the benchmark's fandisk); ask for it for cleaner normals.
-    Mode.sharp: ModeDefaults(k=40, p_target=0.85, p_source=0.2, lr=2e-3, batch_size=2),
+    Mode.sharp: ModeDefaults(
+        k=40, p_target=0.85, p_source=0.2, lr=2e-3, batch_size=2, chamfer="plane", synthesis_factor=2.0
+    ),
     Mode.sparse: ModeDefaults(k=10, p_target=0.9, p_source=0.1, lr=1e-3, batch_size=2, even_density=True),
     # p_target/p_source are unused by the random sampler but kept concrete so
     # a resolved model never carries None.
     Mode.denoise: ModeDefaults(
-        k=40, p_target=0.5, p_source=0.5, lr=2e-3, batch_size=2, post_filter="bilateral", post_filter_passes=2
+        k=40,
+        p_target=0.5,
+        p_source=0.5,
+        lr=2e-3,
+        batch_size=2,
+        post_filter="bilateral",
+        post_filter_passes=2,
+        chamfer="plane",
     ),
 }
 
@@ -116,9 +128,12 @@ class JobParams(BaseModel):
     batch_size: int | None = Field(None, ge=1, le=64, description="subset pairs per iteration")
     eval_interval: int = Field(50, ge=1, le=100_000, description="iterations between novelty evaluations")
     patience: int = Field(8, ge=1, le=1000, description="evaluations without improvement before stopping")
-    chamfer: ChamferKind = Field(
-        "plain",
-        description="plain point distances in the Chamfer loss (robust to noise), or squared (the paper's equation)",
+    chamfer: ChamferKind | None = Field(
+        None,
+        description=(
+            "the reconstruction loss: plane (each output point against the plane of its nearest targets, "
+            "for noisy scans), plain point distances, or squared (the paper's equation)"
+        ),
     )
     lr_schedule: LrSchedule = Field(
         "cosine", description="constant, or cosine: decay to near zero as the time budget (or iteration cap) runs out"
@@ -131,6 +146,15 @@ class JobParams(BaseModel):
     )
     post_filter_passes: int | None = Field(
         None, ge=1, le=10, description="bilateral passes when post_filter is bilateral"
+    )
+    synthesis_factor: float | None = Field(
+        None,
+        ge=0.25,
+        le=8.0,
+        description=(
+            "synthesis subsets hold this many times the points of a training subset (at most half the input); "
+            "default: 2 in sharp mode (finer neighbourhoods resolve edges), 1 otherwise"
+        ),
     )
     even_density: bool | None = Field(
         None, description="synthesise extra points and keep an evenly dense subset (default: on in sparse mode)"
@@ -203,6 +227,8 @@ class JobParams(BaseModel):
                     self.post_filter_passes if self.post_filter_passes is not None else d.post_filter_passes
                 ),
                 "even_density": self.even_density if self.even_density is not None else d.even_density,
+                "chamfer": self.chamfer if self.chamfer is not None else d.chamfer,
+                "synthesis_factor": self.synthesis_factor if self.synthesis_factor is not None else d.synthesis_factor,
             }
         )
 

@@ -100,7 +100,7 @@ class Prepared:
         return _on_input(self.inliers, self.labels)
 
     def sampler(self, rng: np.random.Generator) -> SubsetSampler:
-        """A sampler built like the training one (synthesis draws its subsets with it)."""
+        """A sampler built like the training one."""
         p = self.params
         return SubsetSampler(
             self.labels if self.balanced else None,
@@ -111,6 +111,23 @@ class Prepared:
             n_points=len(self.unit),
             target_size=self.target_size,
         )
+
+    def synthesis_sampler(self, rng: np.random.Generator) -> SubsetSampler:
+        """Synthesis draws its subsets like training's sources (the same share
+        of positives), ``synthesis_factor`` times as large (at most half the
+        input). G's neighbourhoods are scaled to their mean spacing, so a
+        denser subset shows it the same shapes at a finer resolution: in
+        sharp mode twice the points measured better at the edges (README,
+        "Departures from the paper"); where denoising is the point,
+        training's size averages more noise away."""
+        train = self.sampler(rng)
+        factor = self.params.synthesis_factor or 1.0  # resolved params always carry it
+        m = min(max(1, round(self.subset_size * factor)), len(self.unit) // 2)
+        if m == self.subset_size:
+            return train
+        share = train.source_positives / train.subset_size
+        labels = self.labels if self.balanced else None
+        return SubsetSampler(labels, m, share, share, rng, n_points=len(self.unit), target_size=m)
 
 
 def inliers_and_labels(unit: np.ndarray, p: JobParams) -> tuple[np.ndarray, np.ndarray]:
@@ -175,7 +192,7 @@ def train_config(
         batch_size=p.batch_size,
         lr=p.lr,
         lr_schedule=p.lr_schedule,
-        squared_loss=p.chamfer == "squared",
+        loss=p.chamfer,
         max_iterations=p.max_iterations,
         min_iterations=p.min_iterations,
         time_budget=p.time_budget,
@@ -247,7 +264,9 @@ def synthesise_output(
     n_make = int(np.ceil(n_even * (1 + margin)))
     new = np.empty((0, 3))
     if n_new > 0:
-        new = synthesise(model, prep.unit, n_make, prep.sampler(rng), prep.device, autocast=autocast, on_chunk=on_chunk)
+        new = synthesise(
+            model, prep.unit, n_make, prep.synthesis_sampler(rng), prep.device, autocast=autocast, on_chunk=on_chunk
+        )
         if p.remove_outliers:
             # The same test as on the input: what G made of an outlier the
             # input test missed is as isolated in the output as it was there.

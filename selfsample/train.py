@@ -29,7 +29,7 @@ import torch
 from scipy.spatial import cKDTree
 from torch.optim.swa_utils import AveragedModel
 
-from selfsample.chamfer import chamfer
+from selfsample.chamfer import chamfer, plane_chamfer
 from selfsample.events import ProgressCallback, ProgressEvent, Stage, StopReason, StopRequest, training_progress
 from selfsample.network import Generator, NetworkSpec
 from selfsample.novelty import Evaluation, NoveltyCriterion, Verdict
@@ -52,7 +52,7 @@ class TrainConfig:
     p_source: float
     seed: int
     target_size: int | None = None  # None: the same as subset_size
-    squared_loss: bool = True
+    loss: str = "squared"  # or "plain", "plane": see selfsample.chamfer
     lr_schedule: str = "cosine"  # or "constant"; see lr_factor_at()
     lr_floor: float = 0.02  # the cosine ends at this share of lr
     ema_decay: float = 0.995
@@ -184,6 +184,11 @@ class Trainer:
         self.lr_scale = 1.0  # the novelty criterion's cuts, multiplied
         self.fraction = 0.0  # share of the budget (time or iterations) used
 
+    def loss(self, pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        if self.cfg.loss == "plane":
+            return plane_chamfer(pred, target)
+        return chamfer(pred, target, squared=self.cfg.loss == "squared")
+
     # ---- one step -------------------------------------------------------
     def step(self) -> float:
         src_idx, tgt_idx = self.sampler.sample_batch(self.cfg.batch_size)
@@ -196,7 +201,7 @@ class Trainer:
         self.opt.zero_grad(set_to_none=True)
         with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.use_autocast):
             offsets = self.model(src)
-        loss = chamfer(src + offsets.float(), tgt, squared=self.cfg.squared_loss)
+        loss = self.loss(src + offsets.float(), tgt)
         loss.backward()
         self.opt.step()
         self.ema.update_parameters(self.model)
@@ -210,7 +215,7 @@ class Trainer:
         with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.use_autocast):
             offsets = net(self.probe_src)
         out = self.probe_src + offsets.float()
-        probe_loss = float(chamfer(out, self.probe_tgt, squared=self.cfg.squared_loss))
+        probe_loss = float(self.loss(out, self.probe_tgt))
         flat = out.reshape(-1, 3).cpu().numpy()
         dist, _ = self.tree.query(flat, k=1, workers=-1)
         novelty = float(dist.mean() / self.spacing)

@@ -13,7 +13,13 @@ the case's output size with each variant and prints the sharp criteria:
   points on the edges, for edge recall;
 * ``avgK``: every output point is an input point plus its offset averaged
   over about K subsets that contained it (the issue's "synthesis
-  averaging"): less noise, for precision.
+  averaging"): less noise, for precision;
+* ``sub:N``: synthesis subsets of N points (``synthesis_factor`` = N over
+  the training subset's size);
+* ``bil:K``: the base output, then K bilateral passes (the post-filter);
+* ``ear:S:E:P``: G makes S (a share) of the points, CGAL's EAR the rest:
+  P bilateral passes, then edge-aware upsampling with edge sensitivity E
+  (the classical method run on our output).
 """
 
 from __future__ import annotations
@@ -98,7 +104,33 @@ def run_variant(name: str, prep, model, n: int, autocast: bool) -> np.ndarray:
         return prep.frame.from_unit(edge_biased(prep, model, n, float(factor), float(weight), autocast))
     if name.startswith("avg"):
         return prep.frame.from_unit(averaged(prep, model, n, int(name[3:]), autocast))
-    raise SystemExit(f"unknown variant {name!r} (base, edge:F:W, avgK)")
+    if name.startswith("sub:"):
+        # synthesis subsets of another size than training's
+        import dataclasses
+
+        factor = int(name[4:]) / prep.subset_size
+        params = prep.params.model_copy(update={"synthesis_factor": factor})
+        return synthesise_output(dataclasses.replace(prep, params=params), model, n, autocast=autocast)[0]
+    if name.startswith("bil:"):
+        from selfsample.postfilter import bilateral_filter
+
+        return bilateral_filter(synthesise_output(prep, model, n, autocast=autocast)[0], int(name[4:]))[0]
+    if name.startswith("ear:"):
+        # ear:SHARE:SENS:PASSES: G makes SHARE of the points, CGAL's EAR
+        # (PASSES bilateral passes, then edge-aware upsampling) the rest.
+        from . import baselines
+
+        _, share, sens, passes = name.split(":")
+        own = synthesise_output(prep, model, int(n * float(share)), autocast=autocast)[0]
+        return baselines.ear(
+            own,
+            n,
+            outliers=False,
+            edge_sensitivity=float(sens),
+            sharpness_angle=30.0,
+            bilateral_iterations=int(passes),
+        )
+    raise SystemExit(f"unknown variant {name!r} (base, edge:F:W, avgK, sub:N, bil:K, ear:S:E:P)")
 
 
 def main(argv: list[str] | None = None) -> int:

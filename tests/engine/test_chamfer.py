@@ -1,9 +1,9 @@
-"""The Chamfer loss (selfsample/chamfer.py): the brute-force value and gradient, found through kNN."""
+"""The Chamfer losses (selfsample/chamfer.py): the brute-force value and gradient, found through kNN; the plane variant's pull onto the surface under noisy targets."""
 
 import pytest
 import torch
 
-from selfsample.chamfer import chamfer
+from selfsample.chamfer import chamfer, plane_chamfer
 
 
 def brute_chamfer(p: torch.Tensor, q: torch.Tensor, squared: bool = True) -> torch.Tensor:
@@ -29,3 +29,37 @@ def test_chamfer_matches_brute_force_value_and_gradient(squared):
 def test_chamfer_of_a_set_with_itself_is_zero():
     p = torch.rand(1, 100, 3)
     assert float(chamfer(p, p.clone())) == pytest.approx(0.0, abs=1e-12)
+
+
+def _noisy_plane(n: int, sigma: float, seed: int) -> torch.Tensor:
+    g = torch.Generator().manual_seed(seed)
+    xy = torch.rand(1, n, 2, generator=g, dtype=torch.float64)
+    z = sigma * torch.randn(1, n, 1, generator=g, dtype=torch.float64)
+    return torch.cat([xy, z], dim=-1)
+
+
+def test_plane_chamfer_prefers_the_surface_under_the_noise_to_a_noisy_copy():
+    targets = _noisy_plane(4000, 0.01, seed=1)
+    on_surface = _noisy_plane(1000, 0.0, seed=2)
+    noisy_copy = on_surface.clone()
+    noisy_copy[..., 2] = _noisy_plane(1000, 0.01, seed=3)[..., 2]
+    forward = [float(plane_chamfer(p, targets, backward_weight=0.0)) for p in (on_surface, noisy_copy)]
+    assert forward[0] < 0.8 * forward[1]
+    # ... and the whole loss tells the two apart by more than plain Chamfer does
+    plane_gap = float(plane_chamfer(noisy_copy, targets) - plane_chamfer(on_surface, targets))
+    plain_gap = float(chamfer(noisy_copy, targets, squared=False) - chamfer(on_surface, targets, squared=False))
+    assert plane_gap > 1.2 * plain_gap > 0
+
+
+def test_plane_chamfer_pulls_a_point_off_the_plane_along_the_normal():
+    targets = _noisy_plane(2000, 0.0, seed=4)
+    pred = torch.tensor([[[0.5, 0.5, 0.05]]], dtype=torch.float64, requires_grad=True)
+    plane_chamfer(pred, targets, point_weight=0.0, backward_weight=0.0).backward()
+    grad = pred.grad[0, 0]
+    assert grad[2] > 0
+    assert float(grad[:2].abs().max()) < 1e-6 * float(grad[2])
+
+
+def test_plane_chamfer_of_a_set_with_itself_is_near_zero():
+    p = _noisy_plane(500, 0.0, seed=5)
+    assert float(plane_chamfer(p, p.clone())) < 1e-5

@@ -41,3 +41,21 @@ def test_http_and_https_urls_are_accepted_unchanged(url):
 def test_other_urls_are_refused_with_a_reason(url, reason):
     with pytest.raises(ValidationError, match=reason):
         JobParams(callback_url=url)
+
+
+def test_noisy_modes_default_to_the_plane_loss_and_sparse_to_plain_distances():
+    assert JobParams(mode="sharp").resolved().chamfer == "plane"
+    assert JobParams(mode="denoise").resolved().chamfer == "plane"
+    assert JobParams(mode="sparse").resolved().chamfer == "plain"
+    assert JobParams(mode="sparse", chamfer="squared").resolved().chamfer == "squared"
+    with pytest.raises(ValidationError, match="chamfer"):
+        JobParams(chamfer="hausdorff")
+
+
+def test_synthesis_factor_defaults_to_two_in_sharp_mode_and_is_bounded():
+    assert JobParams(mode="sharp").resolved().synthesis_factor == 2.0
+    assert JobParams(mode="denoise").resolved().synthesis_factor == 1.0
+    assert JobParams(mode="sharp", synthesis_factor=1).resolved().synthesis_factor == 1.0
+    for bad in (0.1, 9, -1):
+        with pytest.raises(ValidationError, match="synthesis_factor"):
+            JobParams(synthesis_factor=bad)

@@ -1,0 +1,40 @@
+"""Prepared.synthesis_sampler (selfsample/pipeline.py): synthesis subsets are
+``synthesis_factor`` times training's, with training's share of positives,
+and never more than half the input."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from selfsample.io import PointCloud
+from selfsample.params import JobParams
+from selfsample.pipeline import prepare
+from tests.support.shapes import cube_surface
+
+
+def _prepared(n: int, **params):
+    cloud = PointCloud(cube_surface(n, noise=0.01, seed=3), None)
+    return prepare(cloud, JobParams(mode="sharp", device="cpu", **params))
+
+
+def test_factor_one_draws_exactly_like_training():
+    prep = _prepared(4000, synthesis_factor=1)
+    a = prep.synthesis_sampler(np.random.default_rng(0)).sample()[0]
+    b = prep.sampler(np.random.default_rng(0)).sample()[0]
+    assert np.array_equal(a, b)
+
+
+def test_factor_two_doubles_the_subset_and_keeps_the_share_of_positives():
+    prep = _prepared(12000)
+    train = prep.sampler(np.random.default_rng(0))
+    synth = prep.synthesis_sampler(np.random.default_rng(0))
+    assert synth.subset_size == 2 * train.subset_size
+    source = synth.sample()[0]
+    assert len(np.unique(source)) == synth.subset_size
+    share = prep.labels[source].mean()
+    assert abs(share - train.source_positives / train.subset_size) < 1e-3
+
+
+def test_synthesis_subsets_never_exceed_half_the_input():
+    prep = _prepared(3000, synthesis_factor=8)
+    assert prep.synthesis_sampler(np.random.default_rng(0)).subset_size == len(prep.unit) // 2
