@@ -25,10 +25,16 @@ def noisy_cube() -> np.ndarray:
     return cube_surface(4000, noise=NOISE, seed=7)
 
 
-def run(points: np.ndarray, mode: str, iterations: int):
+def run(points: np.ndarray, mode: str, iterations: int, **overrides):
     events = []
     params = JobParams(
-        mode=mode, max_iterations=iterations, min_iterations=iterations, points=len(points), seed=0, time_budget=3600
+        mode=mode,
+        max_iterations=iterations,
+        min_iterations=iterations,
+        points=len(points),
+        seed=0,
+        time_budget=3600,
+        **overrides,
     )
     return consolidate(PointCloud(points, None), params, on_event=events.append), events
 
@@ -45,7 +51,11 @@ def test_denoise_brings_points_closer_to_the_true_surface(noisy_cube):
 
 
 def test_sharp_mode_puts_more_points_on_edges_and_stays_on_the_surface(noisy_cube):
-    result, _ = run(noisy_cube, "sharp", TRAIN_ITERATIONS)
+    # The mechanism at the lamp demo's strong bias (p_T 0.85): targets rich in
+    # sharp points pull the output to the edges. The default's gentler 0.7 is
+    # judged on the benchmark's learning curves (README), where it concentrates
+    # less and scores higher.
+    result, _ = run(noisy_cube, "sharp", TRAIN_ITERATIONS, p_target=0.85)
     assert result.balanced
     d_in, d_out = cube_distance(noisy_cube), cube_distance(result.points)
     assert d_out.mean() < d_in.mean()
