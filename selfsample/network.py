@@ -55,7 +55,10 @@ class NetworkSpec:
     usual 0.25, most points only see features interpolated from nearby
     centres; measured on a noisy cube (denoise, 200 iterations) the mean
     distance to the true surface was 0.0141 that way and 0.0090 this way
-    (input 0.0159). Levels 2-4 then shrink by 4 each for a wide context.
+    (input 0.0159). On the sharp learning curve (300 s, this project's
+    2-core CPU) a half-resolution first level ran 1.4x the iterations
+    but reached edge F 0.815 against 0.89 (benchmarks/quality/CURVES.md,
+    variant ``half``). Levels 2-4 then shrink by 4 each for a wide context.
     """
 
     levels: tuple[LevelSpec, ...] = (
@@ -133,22 +136,46 @@ class SetAbstraction(nn.Module):
 
 
 class FeaturePropagation(nn.Module):
+    """Interpolate coarse features to the fine points, join the skip features, run an MLP.
+
+    The first layer ``W [interp(f_c); f_s]`` is split as in
+    :class:`SetAbstraction`: interpolation is a weighted sum, so it
+    commutes with ``W_c``, and ``interp(W_c f_c)`` projects at the coarse
+    level's (fewer) points and gathers ``widths[0]`` channels rather than
+    the coarse width -- the same function for less work.
+    """
+
     def __init__(self, coarse_channels: int, skip_channels: int, widths: tuple[int, ...]):
         super().__init__()
-        self.mlp = SharedMLP((coarse_channels + skip_channels, *widths))
+        self.coarse_proj = nn.Linear(coarse_channels, widths[0], bias=False)
+        self.skip_proj = nn.Linear(skip_channels, widths[0], bias=False)
+        self.first_norm = nn.Sequential(nn.BatchNorm1d(widths[0]), nn.ReLU(inplace=True))
+        self.mlp = SharedMLP(widths)
 
     def forward(
         self, xyz_fine: torch.Tensor, feat_fine: torch.Tensor, xyz_coarse: torch.Tensor, feat_coarse: torch.Tensor
     ) -> torch.Tensor:
         """Inverse-distance interpolation from the 3 nearest coarse points."""
+        h = self._interpolate(xyz_fine, xyz_coarse, self.coarse_proj(feat_coarse)) + self.skip_proj(feat_fine)
+        c = h.shape[-1]
+        h = self.first_norm(h.reshape(-1, c)).reshape(h.shape)
+        return self.mlp(h)
+
+    @staticmethod
+    def _interpolate(xyz_fine: torch.Tensor, xyz_coarse: torch.Tensor, feat: torch.Tensor) -> torch.Tensor:
+        """(B, N, 3), (B, M, 3), (B, M, C) -> (B, N, C)."""
+        if xyz_coarse.shape[1] == xyz_fine.shape[1]:
+            # A level that kept every point: its centres are the fine points
+            # themselves, in order (a prefix of all of them), so each point's
+            # nearest coarse point is itself at distance 0.
+            return feat
         k = min(3, xyz_coarse.shape[1])
         idx = knn(xyz_fine, xyz_coarse, k)  # (B, N, 3)
         with torch.no_grad():
             d = (gather(xyz_coarse, idx) - xyz_fine.unsqueeze(2)).norm(dim=-1)
             w = 1.0 / (d + 1e-8)
             w = w / w.sum(dim=-1, keepdim=True)
-        interp = (gather(feat_coarse, idx) * w.unsqueeze(-1)).sum(dim=2)
-        return self.mlp(torch.cat([interp, feat_fine], dim=-1))
+        return (gather(feat, idx) * w.unsqueeze(-1)).sum(dim=2)
 
 
 class Generator(nn.Module):

@@ -7,7 +7,7 @@ stored job record still shows what the client actually asked for.
 
 Where the defaults come from (see ``../shared/reference/NOTES.md``):
 
-* sharp: the lamp demo (curvature labels, k=40, p_S = 0.2), but p_T = 0.7
+* sharp: the lamp demo (curvature labels, k=40, p_S = 0.2), but p_T = 0.6
   rather than its 0.85 (measured on the learning curves: README, "Departures
   from the paper").
 * sparse: the candle demo (density labels, k=10, p_S = 0.1); p_T is, unless
@@ -70,7 +70,7 @@ MODE_DEFAULTS: dict[Mode, ModeDefaults] = {
     # precision of the output but pulls points off the edges (edge recall
     # 0.85 -> 0.71 on the benchmark's fandisk); ask for it for cleaner normals.
     Mode.sharp: ModeDefaults(
-        k=40, p_target=0.7, p_source=0.2, lr=2e-3, batch_size=2, chamfer="plane", synthesis_factor=2.0
+        k=40, p_target=0.6, p_source=0.2, lr=2e-3, batch_size=2, chamfer="plane", synthesis_factor=2.0
     ),
     Mode.sparse: ModeDefaults(k=10, p_target=0.9, p_source=0.1, lr=1e-3, batch_size=2, even_density=True),
     # p_target/p_source are unused by the random sampler but kept concrete so

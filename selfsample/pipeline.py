@@ -15,7 +15,7 @@ reports leaves through the progress callback.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -46,6 +46,7 @@ STRAY_MARGIN = 0.03  # synthesise this much more, so outliers and strays can go
 SPARSE_MAX_P_TARGET = 0.9  # the candle demo's p_T: never ask for more
 EVEN_OVERSAMPLE = 5.0  # even_density synthesises this many times the points asked for
 PAIR_LAYERS: int | None = None  # MLP layers per neighbour pair (None: NetworkSpec's own)
+FIRST_LEVEL: dict[str, Any] = {}  # LevelSpec fields to change in level 1 (the curves' variants)
 
 
 def _cpu_has_bf16() -> bool:
@@ -202,8 +203,15 @@ def train_config(
         p_source=p.p_source,
         seed=p.seed,
         autocast=None if device is None else default_autocast(device),
-        spec=NetworkSpec() if PAIR_LAYERS is None else NetworkSpec().with_pair_layers(PAIR_LAYERS),
+        spec=network_spec(),
     )
+
+
+def network_spec() -> NetworkSpec:
+    """NetworkSpec's defaults, changed only by the module constants above."""
+    spec = NetworkSpec() if PAIR_LAYERS is None else NetworkSpec().with_pair_layers(PAIR_LAYERS)
+    first, *rest = spec.levels
+    return replace(spec, levels=(replace(first, **FIRST_LEVEL), *rest))
 
 
 def default_autocast(device: torch.device) -> bool:

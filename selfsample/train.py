@@ -35,7 +35,7 @@ from selfsample.network import Generator, NetworkSpec
 from selfsample.novelty import Evaluation, NoveltyCriterion, Verdict
 from selfsample.sampling import SubsetSampler
 
-CHECKPOINT_VERSION = 1
+CHECKPOINT_VERSION = 2  # 2: feature propagation's first layer split in two (network.py)
 
 
 @dataclass(frozen=True)
@@ -72,6 +72,12 @@ class TrainOutcome:
     seconds: float
     history: list[dict[str, Any]]
     resumed_from: int | None
+
+
+class StaleCheckpoint(ValueError):
+    """A checkpoint of another CHECKPOINT_VERSION: its weights do not fit
+    this network. A job caught by a deploy trains again from the start;
+    a checkpoint of another input is still refused (a wrong path)."""
 
 
 def pick_device(name: str) -> torch.device:
@@ -156,7 +162,9 @@ class Trainer:
         )
         self.model = Generator(config.spec).to(device)
         self.ema = AveragedModel(self.model, multi_avg_fn=warmup_ema(config.ema_decay), use_buffers=True)
-        self.opt = torch.optim.Adam(self.model.parameters(), lr=config.lr)
+        # One fused kernel for all parameters (CPU and CUDA) instead of a
+        # loop over ~100 tensors: a few ms of each step on two cores.
+        self.opt = torch.optim.Adam(self.model.parameters(), lr=config.lr, fused=True)
         self.criterion = NoveltyCriterion(config.patience, config.min_iterations, lr_drops=config.lr_drops)
         self.use_autocast = device.type == "cuda" if config.autocast is None else config.autocast
         # Probes come from their own RNG so they do not depend on how far
@@ -242,7 +250,10 @@ class Trainer:
         cfg = self.cfg
         emit = on_event or (lambda ev: None)
         if checkpoint_path is not None and Path(checkpoint_path).exists():
-            self.load_checkpoint(Path(checkpoint_path))
+            try:
+                self.load_checkpoint(Path(checkpoint_path))
+            except StaleCheckpoint:
+                pass  # an older engine's (a deploy mid-job): train from the start, as with none
         start = time.monotonic()
         pending = sorted(m for m in marks if m > self.elapsed_before)
         losses: list[float] = []
@@ -352,7 +363,10 @@ class Trainer:
 
     def load_checkpoint(self, path: Path) -> None:
         state = torch.load(path, map_location=self.device, weights_only=False)
-        if state.get("fingerprint") != self._fingerprint():
+        theirs = state.get("fingerprint") or {}
+        if theirs.get("version") != CHECKPOINT_VERSION:
+            raise StaleCheckpoint(f"checkpoint {path} was written by another engine version")
+        if theirs != self._fingerprint():
             raise ValueError(f"checkpoint {path} belongs to another input or configuration")
         self.model.load_state_dict(state["model"])
         self.ema.load_state_dict(state["ema"])

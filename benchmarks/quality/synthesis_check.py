@@ -16,6 +16,10 @@ the case's output size with each variant and prints the sharp criteria:
   averaging"): less noise, for precision;
 * ``sub:N``: synthesis subsets of N points (``synthesis_factor`` = N over
   the training subset's size);
+* ``cons:F:Q``: synthesise F times the output size, remembering which
+  input point each prediction displaced; drop the share Q of predictions
+  farthest from the mean of their input point's predictions (where G
+  disagrees with itself), keep the rest as they are (not averaged);
 * ``bil:K``: the base output, then K bilateral passes (the post-filter);
 * ``ear:S:E:P``: G makes S (a share) of the points, CGAL's EAR the rest:
   P bilateral passes, then edge-aware upsampling with edge sensitivity E
@@ -94,6 +98,29 @@ def averaged(prep, model, n: int, passes: int, autocast: bool) -> np.ndarray:
     return _finish(prep, np.concatenate(groups), n, 1)
 
 
+@torch.no_grad()
+def consistent(prep, model, n: int, factor: float, drop: float, autocast: bool) -> np.ndarray:
+    sampler = prep.synthesis_sampler(np.random.default_rng(13))
+    points = torch.from_numpy(prep.unit.astype(np.float32)).to(prep.device)
+    model.eval()
+    preds, owners, total = [], [], 0
+    while total < n * factor * 1.03:
+        idx = sampler.sample_batch(4)[0]
+        with torch.autocast(prep.device.type, dtype=torch.bfloat16, enabled=autocast):
+            off = model(points[torch.from_numpy(idx).to(prep.device)]).float().cpu().numpy()
+        preds.append(prep.unit[idx.reshape(-1)] + off.reshape(-1, 3))
+        owners.append(idx.reshape(-1))
+        total += idx.size
+    y, owner = np.concatenate(preds), np.concatenate(owners)
+    acc, count = np.zeros((len(prep.unit), 3)), np.zeros(len(prep.unit))
+    np.add.at(acc, owner, y)
+    np.add.at(count, owner, 1)
+    dev = np.linalg.norm(y - acc[owner] / count[owner, None], axis=1)
+    dev[count[owner] < 2] = np.median(dev)  # a lone prediction: no evidence either way
+    keep = np.argsort(dev, kind="stable")[: int(len(y) * (1 - drop))]
+    return _finish(prep, y[keep], n, 1)
+
+
 def run_variant(name: str, prep, model, n: int, autocast: bool) -> np.ndarray:
     from selfsample.pipeline import synthesise_output
 
@@ -104,6 +131,9 @@ def run_variant(name: str, prep, model, n: int, autocast: bool) -> np.ndarray:
         return prep.frame.from_unit(edge_biased(prep, model, n, float(factor), float(weight), autocast))
     if name.startswith("avg"):
         return prep.frame.from_unit(averaged(prep, model, n, int(name[3:]), autocast))
+    if name.startswith("cons:"):
+        _, factor, drop = name.split(":")
+        return prep.frame.from_unit(consistent(prep, model, n, float(factor), float(drop), autocast))
     if name.startswith("sub:"):
         # synthesis subsets of another size than training's
         import dataclasses
@@ -130,7 +160,7 @@ def run_variant(name: str, prep, model, n: int, autocast: bool) -> np.ndarray:
             sharpness_angle=30.0,
             bilateral_iterations=int(passes),
         )
-    raise SystemExit(f"unknown variant {name!r} (base, edge:F:W, avgK, sub:N, bil:K, ear:S:E:P)")
+    raise SystemExit(f"unknown variant {name!r} (base, edge:F:W, avgK, cons:F:Q, sub:N, bil:K, ear:S:E:P)")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -6,9 +6,14 @@ and the wall time to stop on ../shared/data/anchor.xyz.
     python -m benchmarks.speed.training --anchor --budget 300  # time to stop on anchor.xyz
 
 Two engines run side by side in the same invocation: ``before`` (the
-network and precision the engine had before issue 10: fp32, three MLP
-layers per neighbour pair) and ``after`` (what ``selfsample.pipeline``
-configures today). Targets are 4x the source, as the pipeline's default.
+network, precision and loss the engine had before issue 10: fp32, three
+MLP layers per neighbour pair, squared Chamfer) and ``after`` (what
+``selfsample.pipeline`` configures today for sharp mode, its loss
+included). Targets are 4x the source, as the pipeline's default.
+
+A shared virtual machine drifts by 10-20% over minutes, so ``--rounds``
+runs the engines' children in turn that many times and prints each
+engine's median: the two medians come from interleaved runs.
 
 Each (device, size) runs in its own subprocess so its peak memory is its
 own: the resident set (ru_maxrss) on CPU, torch's allocator peak on CUDA.
@@ -38,9 +43,9 @@ def engine_settings(engine: str, device: str) -> dict:
     from selfsample.network import NetworkSpec
 
     if engine == "before":
-        return {"autocast": device == "cuda", "spec": NetworkSpec().with_pair_layers(3)}
-    cfg = pipeline.train_config(pipeline.JobParams().resolved(), 64, device=torch.device(device))
-    return {"autocast": cfg.autocast, "spec": cfg.spec}
+        return {"autocast": device == "cuda", "spec": NetworkSpec().with_pair_layers(3), "loss": "squared"}
+    cfg = pipeline.train_config(pipeline.JobParams(mode="sharp").resolved(), 64, device=torch.device(device))
+    return {"autocast": cfg.autocast, "spec": cfg.spec, "loss": cfg.loss}
 
 
 def measure(device: str, size: int, iterations: int, batch: int, threads: int | None, engine: str = "after") -> dict:
@@ -124,6 +129,12 @@ def run_child(device: str, size: int, iterations: int, batch: int, threads: int 
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+def median_run(runs: list[dict]) -> dict:
+    """The run of median speed, with the largest peak memory of all."""
+    ordered = sorted(runs, key=lambda r: r["ms_per_it"])
+    return {**ordered[len(ordered) // 2], "peak_mib": max(r["peak_mib"] for r in runs)}
+
+
 def time_to_stop(budget: float, device: str) -> None:
     from selfsample.io import read_scan
     from selfsample.params import JobParams
@@ -154,6 +165,7 @@ def main() -> None:
     ap.add_argument("--sizes", default="2048,4096,8192,16384")
     ap.add_argument("--iterations", type=int, default=10)
     ap.add_argument("--batch", type=int, default=2)
+    ap.add_argument("--rounds", type=int, default=1, help="children per engine, run in turn; the median is printed")
     ap.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's)")
     ap.add_argument("--engine", default="after", help=argparse.SUPPRESS)
     ap.add_argument("--engines", default="before,after", help="which engines to time, side by side")
@@ -175,8 +187,13 @@ def main() -> None:
     )
     for device in devices:
         for size in (int(s) for s in args.sizes.split(",")):
-            for engine in args.engines.split(","):
-                r = run_child(device, size, args.iterations, args.batch, args.threads, engine)
+            engines = args.engines.split(",")
+            runs: dict[str, list[dict]] = {e: [] for e in engines}
+            for _ in range(args.rounds):
+                for engine in engines:
+                    runs[engine].append(run_child(device, size, args.iterations, args.batch, args.threads, engine))
+            for engine in engines:
+                r = median_run(runs[engine])
                 print(
                     f"{r['engine']:6} {r['device']:6} {r['subset']:7d} {r['batch']:5d} {r['threads']:7d} "
                     f"{r['it_per_s']:8.2f} {r['ms_per_it']:8.1f} {r['point_it_per_s']:10.0f} "

@@ -1,6 +1,7 @@
 import torch
 
-from selfsample.network import Generator
+from selfsample.knn import gather, knn
+from selfsample.network import FeaturePropagation, Generator
 
 
 def test_generator_maps_a_batch_of_subsets_to_offsets_of_the_same_shape():
@@ -31,3 +32,38 @@ def test_every_parameter_gets_a_gradient():
     # The last layer starts near zero, so upstream gradients are small but
     # must exist: nothing is detached by mistake.
     assert all(p.grad is not None for p in net.parameters())
+
+
+def _joint_layer_reference(fp: FeaturePropagation, xyz_f, feat_f, xyz_c, feat_c) -> torch.Tensor:
+    """The textbook layer: interpolate the coarse features, concatenate, one Linear."""
+    idx = knn(xyz_f, xyz_c, 3)
+    d = (gather(xyz_c, idx) - xyz_f.unsqueeze(2)).norm(dim=-1)
+    w = 1.0 / (d + 1e-8)
+    w = w / w.sum(dim=-1, keepdim=True)
+    interp = (gather(feat_c, idx) * w.unsqueeze(-1)).sum(dim=2)
+    weight = torch.cat([fp.coarse_proj.weight, fp.skip_proj.weight], dim=1)
+    h = torch.nn.functional.linear(torch.cat([interp, feat_f], dim=-1), weight)
+    h = fp.first_norm(h.reshape(-1, h.shape[-1])).reshape(h.shape)
+    return fp.mlp(h)
+
+
+def test_feature_propagation_projecting_before_interpolating_equals_the_joint_layer():
+    torch.manual_seed(0)
+    fp = FeaturePropagation(coarse_channels=24, skip_channels=8, widths=(16, 12)).eval()
+    xyz_f, xyz_c = torch.rand(2, 200, 3), torch.rand(2, 50, 3)
+    feat_f, feat_c = torch.randn(2, 200, 8), torch.randn(2, 50, 24)
+    with torch.no_grad():
+        ours = fp(xyz_f, feat_f, xyz_c, feat_c)
+        reference = _joint_layer_reference(fp, xyz_f, feat_f, xyz_c, feat_c)
+    assert torch.allclose(ours, reference, atol=1e-5)
+
+
+def test_feature_propagation_from_a_level_that_kept_every_point_passes_features_through():
+    torch.manual_seed(0)
+    fp = FeaturePropagation(coarse_channels=24, skip_channels=3, widths=(16, 12)).eval()
+    xyz = torch.rand(2, 300, 3)
+    feat_c = torch.randn(2, 300, 24)
+    with torch.no_grad():
+        ours = fp(xyz, xyz, xyz, feat_c)
+        reference = _joint_layer_reference(fp, xyz, xyz, xyz, feat_c)
+    assert torch.allclose(ours, reference, atol=1e-4)

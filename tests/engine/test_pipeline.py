@@ -52,7 +52,7 @@ def test_denoise_brings_points_closer_to_the_true_surface(noisy_cube):
 
 def test_sharp_mode_puts_more_points_on_edges_and_stays_on_the_surface(noisy_cube):
     # The mechanism at the lamp demo's strong bias (p_T 0.85): targets rich in
-    # sharp points pull the output to the edges. The default's gentler 0.7 is
+    # sharp points pull the output to the edges. The default's gentler 0.6 is
     # judged on the benchmark's learning curves (README), where it concentrates
     # less and scores higher.
     result, _ = run(noisy_cube, "sharp", TRAIN_ITERATIONS, p_target=0.85)

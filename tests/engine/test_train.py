@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from selfsample.events import Stage, StopReason
-from selfsample.train import TrainConfig, Trainer, pick_device
+from selfsample.train import CHECKPOINT_VERSION, TrainConfig, Trainer, pick_device
 from tests.support.shapes import cube_surface
 
 
@@ -96,6 +96,19 @@ def test_a_checkpoint_of_another_input_is_refused(tmp_path):
     other = Trainer(cube_surface(900, seed=2), None, config(max_iterations=5), torch.device("cpu"))
     with pytest.raises(ValueError, match="another input"):
         other.run(checkpoint_path=ckpt)
+
+
+def test_a_checkpoint_of_an_older_engine_version_is_ignored_and_training_starts_over(tmp_path):
+    ckpt = tmp_path / "run.ckpt"
+    make(config(max_iterations=5)).run(checkpoint_path=ckpt, checkpoint_every=5)
+    state = torch.load(ckpt, weights_only=False)
+    state["fingerprint"]["version"] = CHECKPOINT_VERSION - 1
+    state["model"] = {}  # an older network's weights would not load either
+    torch.save(state, ckpt)
+
+    out = make(config(max_iterations=5)).run(checkpoint_path=ckpt, checkpoint_every=5)
+    assert out.resumed_from is None
+    assert out.iterations == 5
 
 
 def test_asking_for_cuda_without_one_is_a_clear_error():
