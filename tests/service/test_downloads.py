@@ -164,7 +164,8 @@ def test_a_download_that_does_not_match_its_checksum_fails_and_writes_nothing(ap
     job, _ = budget_job
     stored = api.storage_root / "jobs" / job["id"] / "result.xyz"
     original = stored.read_bytes()
-    stored.write_bytes(original[:-2] + b"9\n")  # the stored file rotted after its checksum was taken
+    other = b"1" if original[-2:-1] == b"0" else b"0"  # a digit the file does not end with
+    stored.write_bytes(original[:-2] + other + b"\n")  # the stored file rotted after its checksum was taken
     out = tmp_path / "dense.xyz"
     try:
         with SelfsampleClient(api.url, "test-key") as client, pytest.raises(ChecksumMismatch) as err:
