@@ -43,7 +43,7 @@ class Mode(str, Enum):
 
 
 DeviceName = Literal["auto", "cpu", "cuda"]
-PostFilter = Literal["none", "bilateral"]
+PostFilter = Literal["none", "bilateral", "bilateral_flat"]
 ChamferKind = Literal["squared", "plain", "plane"]
 LrSchedule = Literal["constant", "cosine"]
 
@@ -66,11 +66,19 @@ class ModeDefaults(BaseModel):
 
 
 MODE_DEFAULTS: dict[Mode, ModeDefaults] = {
-    # Sharp mode leaves the post-filter off: bilateral projection raises the
-    # precision of the output but pulls points off the edges (edge recall
-    # 0.85 -> 0.71 on the benchmark's fandisk); ask for it for cleaner normals.
+    # Sharp mode filters only what its labels call flat: bilateral projection
+    # raises the precision of the output but pulls points off the edges (edge
+    # recall 0.85 -> 0.79 on the benchmark's fandisk); restricted to flat
+    # points it keeps the edges as G made them (pipeline.post_filter_output).
     Mode.sharp: ModeDefaults(
-        k=40, p_target=0.6, p_source=0.2, lr=2e-3, batch_size=2, chamfer="plane", synthesis_factor=2.0
+        k=40,
+        p_target=0.6,
+        p_source=0.2,
+        lr=2e-3,
+        batch_size=2,
+        chamfer="plane",
+        synthesis_factor=2.0,
+        post_filter="bilateral_flat",
     ),
     Mode.sparse: ModeDefaults(k=10, p_target=0.9, p_source=0.1, lr=1e-3, batch_size=2, even_density=True),
     # p_target/p_source are unused by the random sampler but kept concrete so
@@ -144,10 +152,12 @@ class JobParams(BaseModel):
         True, description="drop input outliers before labelling and training (see selfsample.outliers)"
     )
     post_filter: PostFilter | None = Field(
-        None, description="none, or bilateral: edge-aware bilateral filtering of the output, the paper's last step"
+        None,
+        description="none; bilateral: edge-aware bilateral filtering of the output, the paper's last step; "
+        "bilateral_flat: the same, only for output points the sharp labels call flat",
     )
     post_filter_passes: int | None = Field(
-        None, ge=1, le=10, description="bilateral passes when post_filter is bilateral"
+        None, ge=1, le=10, description="bilateral passes when post_filter is bilateral or bilateral_flat"
     )
     synthesis_factor: float | None = Field(
         None,

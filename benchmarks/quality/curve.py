@@ -119,7 +119,7 @@ def run_curve(
     """Train once on ``case`` and score a snapshot at every mark and at the end."""
     from selfsample.io import PointCloud
     from selfsample.params import JobParams
-    from selfsample.pipeline import make_trainer, prepare, synthesise_output
+    from selfsample.pipeline import make_trainer, post_filter_output, prepare, synthesise_output
     from selfsample.postfilter import bilateral_filter
 
     params = JobParams(
@@ -148,7 +148,14 @@ def run_curve(
                 final["points"] = pts
                 final["synth_seconds"] += time.perf_counter() - t_post
             row["series"]["none" if k == 0 else f"bilateral{k}"] = scores(case, truth, pts, input_iqr)
-        row["series"]["default"] = row["series"]["none" if own_passes == 0 else f"bilateral{own_passes}"]
+        own_name = "none" if own_passes == 0 else f"bilateral{own_passes}"
+        if own[0] == "bilateral_flat":  # the filter for flat points only: the pipeline's own call
+            t_post = time.perf_counter()
+            final["points"] = post_filter_output(raw, prep.params)[0]
+            final["synth_seconds"] += time.perf_counter() - t_post
+            own_name = f"bilateral_flat{own[1]}"
+            row["series"][own_name] = scores(case, truth, final["points"], input_iqr)
+        row["series"]["default"] = row["series"][own_name]
         points.append(row)
         main = row["series"]["default"]
         log(

@@ -21,6 +21,9 @@ the case's output size with each variant and prints the sharp criteria:
   farthest from the mean of their input point's predictions (where G
   disagrees with itself), keep the rest as they are (not averaged);
 * ``bil:K``: the base output, then K bilateral passes (the post-filter);
+* ``selbil:K``: the base output, K bilateral passes only for the points
+  its own sharp labels (the pipeline's, on the output) call flat: precision
+  of the smoothed flats, the edges left as G made them;
 * ``ear:S:E:P``: G makes S (a share) of the points, CGAL's EAR the rest:
   P bilateral passes, then edge-aware upsampling with edge sensitivity E
   (the classical method run on our output).
@@ -145,6 +148,14 @@ def run_variant(name: str, prep, model, n: int, autocast: bool) -> np.ndarray:
         from selfsample.postfilter import bilateral_filter
 
         return bilateral_filter(synthesise_output(prep, model, n, autocast=autocast)[0], int(name[4:]))[0]
+    if name.startswith("selbil:"):
+        from selfsample.labels import label_points
+        from selfsample.postfilter import bilateral_filter
+
+        own = synthesise_output(prep, model, n, autocast=autocast)[0]
+        smooth = bilateral_filter(own, int(name[7:]))[0]
+        sharp = label_points(own, prep.params.mode, prep.params.k)
+        return np.where(sharp[:, None], own, smooth)
     if name.startswith("ear:"):
         # ear:SHARE:SENS:PASSES: G makes SHARE of the points, CGAL's EAR
         # (PASSES bilateral passes, then edge-aware upsampling) the rest.
@@ -160,7 +171,7 @@ def run_variant(name: str, prep, model, n: int, autocast: bool) -> np.ndarray:
             sharpness_angle=30.0,
             bilateral_iterations=int(passes),
         )
-    raise SystemExit(f"unknown variant {name!r} (base, edge:F:W, avgK, cons:F:Q, sub:N, bil:K, ear:S:E:P)")
+    raise SystemExit(f"unknown variant {name!r} (base, edge:F:W, avgK, cons:F:Q, sub:N, bil:K, selbil:K, ear:S:E:P)")
 
 
 def main(argv: list[str] | None = None) -> int:

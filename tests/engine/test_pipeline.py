@@ -10,8 +10,9 @@ import pytest
 
 from selfsample.events import Stage, StopReason
 from selfsample.io import PointCloud
-from selfsample.params import JobParams
-from selfsample.pipeline import consolidate
+from selfsample.labels import label_points
+from selfsample.params import JobParams, Mode
+from selfsample.pipeline import consolidate, post_filter_output
 from tests.support.shapes import cube_distance, cube_surface, near_edge_share
 
 NOISE = 0.02
@@ -61,6 +62,19 @@ def test_sharp_mode_puts_more_points_on_edges_and_stays_on_the_surface(noisy_cub
     assert d_out.mean() < d_in.mean()
     tol = 0.1
     assert near_edge_share(result.points, tol) > 1.3 * near_edge_share(noisy_cube, tol)
+
+
+def test_bilateral_flat_smooths_the_faces_and_leaves_sharp_labelled_points_as_g_made_them():
+    pts = cube_surface(6000, noise=0.02, seed=4)
+    p = JobParams(mode="sharp").resolved()
+    assert p.post_filter == "bilateral_flat"  # sharp mode's default
+    out, normals = post_filter_output(pts, p)
+    edges = label_points(pts, Mode.sharp, p.k)
+    assert 0 < edges.sum() < len(pts)
+    assert np.array_equal(out[edges], pts[edges])
+    flat = ~edges
+    assert cube_distance(out[flat]).mean() < 0.8 * cube_distance(pts[flat]).mean()
+    assert normals is not None and normals.shape == pts.shape
 
 
 def test_output_is_in_the_input_coordinates_and_units():
