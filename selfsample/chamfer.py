@@ -24,6 +24,13 @@ PLANE_POINT_WEIGHT = 0.1  # share of the point distance in that term
 PLANE_BACKWARD_WEIGHT = 1.0  # weight of its target-to-prediction term
 
 
+def nearest_sq(query: torch.Tensor, ref: torch.Tensor) -> torch.Tensor:
+    """(B, M, 3), (B, N, 3) -> (B, M) squared distance of each query point to
+    its nearest ref point, with grad through both (the match itself has none)."""
+    nn = knn(query, ref, 1)[..., 0]
+    return (query - gather(ref, nn)).pow(2).sum(-1)
+
+
 def chamfer(pred: torch.Tensor, target: torch.Tensor, squared: bool = True) -> torch.Tensor:
     """Mean bidirectional Chamfer distance, averaged over the batch.
 
@@ -32,10 +39,8 @@ def chamfer(pred: torch.Tensor, target: torch.Tensor, squared: bool = True) -> t
     more forgiving of outliers. Means rather than the paper's sums keep the
     loss scale independent of the subset size.
     """
-    nn_pt = knn(pred, target, 1)[..., 0]  # (B, M) into target
-    nn_tp = knn(target, pred, 1)[..., 0]  # (B, N) into pred
-    d_pt = (pred - gather(target, nn_pt)).pow(2).sum(-1)
-    d_tp = (target - gather(pred, nn_tp)).pow(2).sum(-1)
+    d_pt = nearest_sq(pred, target)
+    d_tp = nearest_sq(target, pred)
     if not squared:
         # eps keeps the gradient finite where a pair coincides exactly.
         d_pt = (d_pt + 1e-12).sqrt()
@@ -78,6 +83,5 @@ def plane_chamfer(
     d_plane = ((pred - centre) * normal).sum(-1).pow(2)
     d_point = (pred - nearest).pow(2).sum(-1)
     d_pt = ((1 - point_weight) * d_plane + point_weight * d_point + 1e-12).sqrt()
-    nn_tp = knn(target, pred, 1)[..., 0]
-    d_tp = ((target - gather(pred, nn_tp)).pow(2).sum(-1) + 1e-12).sqrt()
+    d_tp = (nearest_sq(target, pred) + 1e-12).sqrt()
     return d_pt.mean(dim=1).mean() + backward_weight * d_tp.mean(dim=1).mean()

@@ -140,21 +140,16 @@ def run_curve(
         raw, _ = synthesise_output(raw_prep, model, case.target_points, autocast=tr.use_autocast)
         final["synth_seconds"] = time.perf_counter() - t
         row: dict[str, Any] = {"t": elapsed, "iteration": tr.iteration, "series": {}}
-        own_passes = own[1] if own[0] == "bilateral" else 0
-        for k in sorted(set(post_passes) | {own_passes}):
-            t_post = time.perf_counter()
-            pts = raw if k == 0 else bilateral_filter(raw, k)[0]
-            if k == own_passes:  # the pipeline's own output: keep it, and its cost
-                final["points"] = pts
-                final["synth_seconds"] += time.perf_counter() - t_post
-            row["series"]["none" if k == 0 else f"bilateral{k}"] = scores(case, truth, pts, input_iqr)
-        own_name = "none" if own_passes == 0 else f"bilateral{own_passes}"
-        if own[0] == "bilateral_flat":  # the filter for flat points only: the pipeline's own call
-            t_post = time.perf_counter()
-            final["points"] = post_filter_output(raw, prep.params)[0]
-            final["synth_seconds"] += time.perf_counter() - t_post
-            own_name = f"bilateral_flat{own[1]}"
-            row["series"][own_name] = scores(case, truth, final["points"], input_iqr)
+        t_post = time.perf_counter()
+        final["points"] = post_filter_output(raw, prep.params)[0]  # the pipeline's own output, and its cost
+        final["synth_seconds"] += time.perf_counter() - t_post
+        own_name = "none" if own[0] == "none" else f"{own[0]}{own[1]}"
+        row["series"][own_name] = scores(case, truth, final["points"], input_iqr)
+        for k in post_passes:
+            name = "none" if k == 0 else f"bilateral{k}"
+            if name not in row["series"]:
+                pts = raw if k == 0 else bilateral_filter(raw, k)[0]
+                row["series"][name] = scores(case, truth, pts, input_iqr)
         row["series"]["default"] = row["series"][own_name]
         points.append(row)
         main = row["series"]["default"]
