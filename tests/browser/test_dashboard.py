@@ -11,7 +11,7 @@ from playwright.sync_api import expect
 
 from selfsample.io import read_scan
 from tests.browser.conftest import API_KEY, image_of, pixel_spread
-from tests.support.jobs import TINY_JOB
+from tests.support.jobs import LONG_JOB, TINY_JOB
 
 pytestmark = pytest.mark.slow
 
@@ -190,7 +190,7 @@ def test_job_list_filters_by_state(page, dashboard, succeeded_job):
 
 
 def test_cancel_then_delete_from_the_job_page(page, dashboard, cube_scan):
-    job = dashboard.submit(cube_scan, max_iterations="100000", time_budget="600", label="to-cancel")
+    job = dashboard.submit(cube_scan, **LONG_JOB, label="to-cancel")
     page.goto(dashboard.url + f"#/jobs/{job['id']}")
     page.click("#cancel-job")
     expect(page.locator("#job-state-slot .badge")).to_have_attribute("data-state", "canceled", timeout=120_000)
@@ -214,7 +214,7 @@ def test_job_list_shows_a_new_job_and_its_progress_without_reload(page, dashboar
 
 def test_failed_job_page_says_why_it_failed(page, dashboard, cube_scan):
     # keep the worker busy, so the next job waits in the queue while its input is lost
-    blocker = dashboard.submit(cube_scan, max_iterations="100000", time_budget="600")
+    blocker = dashboard.submit(cube_scan, **LONG_JOB)
     dashboard.wait(blocker["id"], {"training"})
     doomed = dashboard.submit(cube_scan, label="input-lost")
     (dashboard.api.storage_root / "jobs" / doomed["id"] / "input.ply").unlink()
@@ -227,7 +227,7 @@ def test_failed_job_page_says_why_it_failed(page, dashboard, cube_scan):
 
 
 def test_lost_event_stream_is_reported_and_recovers(page, dashboard, cube_scan):
-    job = dashboard.submit(cube_scan, max_iterations="100000", time_budget="600")
+    job = dashboard.submit(cube_scan, **LONG_JOB)
     try:
         page.route("**/events", lambda route: route.abort("connectionrefused"))
         page.goto(dashboard.url + f"#/jobs/{job['id']}")

@@ -8,6 +8,7 @@ from scipy.spatial import cKDTree
 
 from selfsample.io import read_scan
 from service.routes.preview import MAX_PREVIEW_POINTS, subsample
+from tests.support.jobs import LONG_JOB
 from tests.support.shapes import cube_points
 
 pytestmark = pytest.mark.slow
@@ -60,7 +61,7 @@ def test_input_preview_after_success_shows_the_engines_labels(dashboard, succeed
 
 
 def test_input_preview_exists_before_the_job_has_run(dashboard, cube_scan):
-    job = dashboard.submit(cube_scan, max_iterations="100000", time_budget="600")
+    job = dashboard.submit(cube_scan, **LONG_JOB)
     try:
         resp = dashboard.client.get(f"/v1/jobs/{job['id']}/preview", params={"which": "input", "max_points": 500})
         assert resp.status_code == 200

@@ -12,3 +12,12 @@ TINY_JOB = {
     "device": "cpu",
 }
 """Job parameters (as form fields) that train for seconds on a 2000-point cloud."""
+
+LONG_JOB = {**TINY_JOB, "max_iterations": "100000", "min_iterations": "100000", "time_budget": "3600"}
+"""A job that trains until it is canceled, times out or spends its time budget.
+
+The stop criterion's floor is its ceiling, so novelty never ends it early: a test
+that needs a job still running (to cancel it, kill its worker, block a queue or
+pass a timeout) must not depend on how soon the criterion would fire on the
+machine it runs on.
+"""

@@ -16,7 +16,7 @@ import pytest
 from redis import Redis
 
 from selfsample.params import JobParams
-from tests.support.jobs import TINY_JOB
+from tests.support.jobs import LONG_JOB, TINY_JOB
 from tests.support.shapes import write_cube
 from tests.support.waiting import wait_until
 from worker.keys import CHECKPOINT, job_key
@@ -128,7 +128,7 @@ def test_orphaned_job_process_steps_aside_when_a_new_attempt_takes_over(stack, s
     for w in workers.started:
         w.stop()
     parent = workers.start()
-    job_id = submit(stack, service_settings, tmp_path, {**RESUMABLE, "max_iterations": "100000"})
+    job_id = submit(stack, service_settings, tmp_path, {**LONG_JOB, "eval_interval": "5"})
     wait_for_checkpoint(stack, job_id)
     orphan = parent.horse_pids()[0]
     parent.proc.kill()
@@ -156,7 +156,7 @@ def _alive(pid: int) -> bool:
 def test_worker_parent_never_loads_torch(stack, service_settings, workers, tmp_path):
     """Torch lives only in the job process: a parent that loaded it deadlocks forks (OpenMP)."""
     worker = next(w for w in reversed(workers.started) if w.proc.poll() is None)
-    job_id = submit(stack, service_settings, tmp_path, {**RESUMABLE, "max_iterations": "100000"})
+    job_id = submit(stack, service_settings, tmp_path, {**LONG_JOB, "eval_interval": "5"})
     wait_for_checkpoint(stack, job_id, min_iteration=1)
     horse = worker.horse_pids()[0]
     maps = Path(f"/proc/{worker.proc.pid}/maps").read_text()
@@ -184,7 +184,7 @@ def test_job_past_the_timeout_fails_with_a_reason(service_settings, tmp_path_fac
             stack,
             settings,
             tmp_path_factory.mktemp("scan"),
-            {**TINY_JOB, "max_iterations": "100000", "time_budget": "3600"},
+            LONG_JOB,
         )
         from rq.job import Job
 
