@@ -24,10 +24,13 @@ An evaluation *improves* when q_e < (1 - rel_tol) * min(q_<e), or when the
 novelty moved by more than ``rel_tol`` (relative) since the last
 improving evaluation, i.e. the network is still finding new places for
 its points. After ``patience`` evaluations in a row without improvement
-the learning rate is cut by ``lr_factor`` (at most ``lr_drops`` times,
-which lets the weights settle into the plateau they found); the next
-``patience`` stale evaluations after the last cut stop training with
-reason ``converged``. Nothing stops before ``min_iterations``.
+the criterion says ``lower_lr`` (at most ``lr_drops`` times, which lets
+the weights settle into the plateau they found); the next ``patience``
+stale evaluations after the last of those stop training with reason
+``converged``. Nothing stops before ``min_iterations``. The trainer cuts
+the rate on ``lower_lr`` only under the constant schedule: the cosine
+schedule already decays it to the run's end, and cuts on top of it were
+measured to stall the rest of a budget run (:meth:`selfsample.train.Trainer._evaluate_and_judge`).
 """
 
 from __future__ import annotations

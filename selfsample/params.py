@@ -43,7 +43,7 @@ class Mode(str, Enum):
 
 
 DeviceName = Literal["auto", "cpu", "cuda"]
-PostFilter = Literal["none", "bilateral", "bilateral_flat"]
+PostFilter = Literal["none", "bilateral", "bilateral_flat", "crease"]
 ChamferKind = Literal["squared", "plain", "plane"]
 LrSchedule = Literal["constant", "cosine"]
 
@@ -63,13 +63,16 @@ class ModeDefaults(BaseModel):
     even_density: bool = False
     chamfer: ChamferKind = "plain"
     synthesis_factor: float = 1.0
+    edge_weight: float = 1.0
 
 
 MODE_DEFAULTS: dict[Mode, ModeDefaults] = {
     # Sharp mode filters only what its labels call flat: bilateral projection
     # raises the precision of the output but pulls points off the edges (edge
     # recall 0.85 -> 0.79 on the benchmark's fandisk); restricted to flat
-    # points it keeps the edges as G made them (pipeline.post_filter_output).
+    # points it keeps the edges as G made them, and the crease projection
+    # then puts the sharp points on the faces G rounded (pipeline.post_filter_output).
+    # The output draw keeps sharp points twice as often (selfsample.emphasis).
     Mode.sharp: ModeDefaults(
         k=40,
         p_target=0.6,
@@ -78,7 +81,8 @@ MODE_DEFAULTS: dict[Mode, ModeDefaults] = {
         batch_size=2,
         chamfer="plane",
         synthesis_factor=2.0,
-        post_filter="bilateral_flat",
+        post_filter="crease",
+        edge_weight=2.0,
     ),
     Mode.sparse: ModeDefaults(k=10, p_target=0.9, p_source=0.1, lr=1e-3, batch_size=2, even_density=True),
     # p_target/p_source are unused by the random sampler but kept concrete so
@@ -154,10 +158,21 @@ class JobParams(BaseModel):
     post_filter: PostFilter | None = Field(
         None,
         description="none; bilateral: edge-aware bilateral filtering of the output, the paper's last step; "
-        "bilateral_flat: the same, only for output points the sharp labels call flat",
+        "bilateral_flat: the same, only for output points the sharp labels call flat; "
+        "crease: bilateral_flat, then the points they call sharp projected onto the two faces fitted "
+        "around them, or onto their crease (default in sharp mode)",
     )
     post_filter_passes: int | None = Field(
-        None, ge=1, le=10, description="bilateral passes when post_filter is bilateral or bilateral_flat"
+        None, ge=1, le=10, description="bilateral passes when post_filter is bilateral, bilateral_flat or crease"
+    )
+    edge_weight: float | None = Field(
+        None,
+        ge=1.0,
+        le=16.0,
+        description=(
+            "synthesise twice the points and keep those the sharp labels mark this many times as often "
+            "(more points on the edges); 1: no emphasis; default: 2 in sharp mode, 1 otherwise"
+        ),
     )
     synthesis_factor: float | None = Field(
         None,
@@ -212,6 +227,10 @@ class JobParams(BaseModel):
         if self.p_target is not None and self.p_source is not None:
             if self.p_source > self.p_target:
                 raise ValueError("p_source must not exceed p_target (the paper: 0 <= p_S <= p_T <= 1)")
+        if self.even_density and self.edge_weight is not None and self.edge_weight > 1:
+            raise ValueError(
+                "even_density and an edge_weight above 1 both choose which synthesised points to keep; ask for one"
+            )
         if self.min_iterations is not None and self.min_iterations > self.max_iterations:
             raise ValueError(
                 f"min_iterations ({self.min_iterations}) must not exceed max_iterations ({self.max_iterations})"
@@ -238,11 +257,20 @@ class JobParams(BaseModel):
                 "post_filter_passes": (
                     self.post_filter_passes if self.post_filter_passes is not None else d.post_filter_passes
                 ),
-                "even_density": self.even_density if self.even_density is not None else d.even_density,
+                **self._output_draw(d),
                 "chamfer": self.chamfer if self.chamfer is not None else d.chamfer,
                 "synthesis_factor": self.synthesis_factor if self.synthesis_factor is not None else d.synthesis_factor,
             }
         )
+
+    def _output_draw(self, d: ModeDefaults) -> dict[str, bool | float]:
+        """even_density and edge_weight, each from the mode unless given; both
+        choose which synthesised points to keep, so one a client asked for
+        turns the mode's default for the other off."""
+        weighted = self.edge_weight is not None and self.edge_weight > 1
+        even = self.even_density if self.even_density is not None else (d.even_density and not weighted)
+        weight = self.edge_weight if self.edge_weight is not None else (1.0 if even else d.edge_weight)
+        return {"even_density": even, "edge_weight": weight}
 
 
 def default_subset_size(n_points: int, cap: int = 2048) -> int:

@@ -22,6 +22,9 @@ from typing import Any
 import numpy as np
 import torch
 
+from selfsample.creases import project_to_creases
+from selfsample.emphasis import OVERSAMPLE as EDGE_OVERSAMPLE
+from selfsample.emphasis import edge_weighted_subset
 from selfsample.evenness import even_subset
 from selfsample.events import JobCanceled, ProgressCallback, ProgressEvent, Stage, StopReason, StopRequest
 from selfsample.frame import Frame, fit_frame
@@ -267,7 +270,7 @@ def synthesise_output(
     p = prep.params
     n_new = max(n_out - len(prep.unit), 0) if p.include_input else n_out
     rng = np.random.default_rng(p.seed + 2)
-    n_even = int(np.ceil(n_new * EVEN_OVERSAMPLE)) if p.even_density else n_new
+    n_even = int(np.ceil(n_new * _oversample(p)))
     margin = STRAY_MARGIN if (p.remove_strays or p.remove_outliers) else 0.0
     n_make = int(np.ceil(n_even * (1 + margin)))
     new = np.empty((0, 3))
@@ -285,6 +288,8 @@ def synthesise_output(
             new = new[rng.choice(len(new), size=n_even, replace=False)]
         if p.even_density:
             new = even_subset(new, n_new, rng)
+        elif (weight := p.edge_weight or 1.0) > 1:  # resolved params always carry it
+            new = edge_weighted_subset(new, n_new, weight, p.k, rng)
     new, normals = post_filter_output(new, p)
     # The input joins in its own coordinates, so included points are exact.
     parts = [prep.frame.from_unit(new)]
@@ -302,20 +307,34 @@ def synthesise_output(
     return points, normals.astype(np.float32)
 
 
+def _oversample(p: JobParams) -> float:
+    """Points synthesised per output point, for the draws that choose which to keep."""
+    if p.even_density:
+        return EVEN_OVERSAMPLE
+    return EDGE_OVERSAMPLE if (p.edge_weight or 1.0) > 1 else 1.0
+
+
 def post_filter_output(points: np.ndarray, p: JobParams) -> tuple[np.ndarray, np.ndarray | None]:
     """The bilateral post-filter (the paper's last step), or with
     ``bilateral_flat`` only for the points whose sharp labels say flat: the
     filter's precision on the faces without its rounding of the edges
     (sharp case, one model: edge F 0.887 -> 0.895, precision 0.926 -> 0.945,
     recall 0.852 -> 0.850; the whole cloud filtered: 0.876, recall 0.794).
-    Normals come back where the filter computed them, else None."""
+    ``crease`` then projects the sharp-labelled points onto the two faces
+    fitted around them (:mod:`selfsample.creases`), which puts back the
+    edges G rounded. Normals come back where the filter computed them and
+    no point moved after it, else None."""
     if p.post_filter == "none" or len(points) == 0:
         return points, None
     smooth, normals = bilateral_filter(points, p.post_filter_passes)
     if p.post_filter == "bilateral":
         return smooth, normals
     edges = label_points(points, Mode.sharp, p.k)
-    return np.where(edges[:, None], points, smooth), normals
+    mixed = np.where(edges[:, None], points, smooth)
+    if p.post_filter == "bilateral_flat":
+        return mixed, normals
+    # crease: the moved points' normals would be the blurred ones; re-estimated downstream.
+    return project_to_creases(mixed, edges)[0], None
 
 
 def consolidate(

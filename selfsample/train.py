@@ -57,8 +57,8 @@ class TrainConfig:
     lr_floor: float = 0.02  # the cosine ends at this share of lr
     ema_decay: float = 0.995
     probes: int = 2
-    lr_factor: float = 0.3
-    lr_drops: int = 2
+    lr_factor: float = 0.3  # the criterion's cut, under the constant schedule only
+    lr_drops: int = 2  # plateaus before the stop (each a cut under the constant schedule)
     progress_every: int = 10  # iterations between plain progress events
     autocast: bool | None = None  # None: bf16 on CUDA, off on CPU
     spec: NetworkSpec = field(default_factory=NetworkSpec)
@@ -302,7 +302,11 @@ class Trainer:
         ev = self.evaluate(float(np.mean(losses)))
         self.history.append(ev.to_dict())
         verdict = self.criterion.update(ev)
-        if verdict is Verdict.lower_lr:
+        if verdict is Verdict.lower_lr and self.cfg.lr_schedule == "constant":
+            # Under the cosine schedule the rate already decays to the run's end, and a
+            # cut on top of it stalled the rest of the run (sharp case, 300 s: edge F
+            # 0.922 at 150 s and 0.920 at the end with the cuts, 0.930 without); the
+            # plateau still counts towards the stop.
             self.lr_scale *= self.cfg.lr_factor
         self.criterion_said_stop = verdict is Verdict.stop
         return self.history[-1]
@@ -376,7 +380,8 @@ class Trainer:
         torch.set_rng_state(state["torch_rng"])
         self.rng.bit_generator.state = state["np_rng"]
         self.criterion.load_state_dict(state["criterion"])
-        self.lr_scale = state.get("lr_scale", self.cfg.lr_factor**self.criterion.drops_done)
+        cuts = self.criterion.drops_done if self.cfg.lr_schedule == "constant" else 0
+        self.lr_scale = state.get("lr_scale", self.cfg.lr_factor**cuts)
         self.history = list(state["history"])
         prev = state["prev_probe_out"]
         self.prev_probe_out = None if prev is None else prev.to(self.device)

@@ -22,7 +22,7 @@ import trimesh
 #: Where the meshes and scans live unless ``--data`` or ``SELFSAMPLE_DATA`` says otherwise.
 DEFAULT_DATA_DIR = Path(__file__).resolve().parents[2].parent / "shared" / "data"
 
-CASE_NAMES = ("sharp", "sparse", "denoise-0.5", "denoise-1.0", "anchor", "leg")
+CASE_NAMES = ("sharp", "blocks", "sparse", "denoise-0.5", "denoise-1.0", "anchor", "leg")
 
 #: Points per synthetic case (the issue asks for about 20k).
 CASE_POINTS = 20_000
@@ -155,6 +155,49 @@ def make_sharp(root: Path, n: int = CASE_POINTS) -> Case:
     )
 
 
+def blocks_mesh() -> trimesh.Trimesh:
+    """A box, a cylinder standing on it, a tilted cube and a cone: straight and
+    circular creases, convex, at 90 degrees and at other angles, normalised."""
+    box = trimesh.creation.box((1.0, 0.6, 0.35))
+    cylinder = trimesh.creation.cylinder(0.18, 0.5, sections=64)
+    cylinder.apply_translation((0.0, 0.0, 0.42))
+    cube = trimesh.creation.box((0.4, 0.4, 0.4))
+    cube.apply_transform(trimesh.transformations.rotation_matrix(np.radians(35), (1, 1, 0)))
+    cube.apply_translation((0.75, 0.0, 0.1))
+    cone = trimesh.creation.cone(0.2, 0.35, sections=48)
+    cone.apply_translation((-0.7, 0.1, -0.1))
+    mesh = trimesh.util.concatenate([box, cylinder, cube, cone])
+    lo, hi = mesh.bounds
+    mesh.apply_translation(-(lo + hi) / 2)
+    mesh.apply_scale(1 / float(np.linalg.norm(hi - lo)))
+    return mesh
+
+
+def make_blocks(n: int = CASE_POINTS) -> Case:
+    """The held-out sharp case: :func:`blocks_mesh` (no data file), noised like
+    ``sharp``. Added after the sharp defaults were chosen on fandisk, to see
+    them on a shape they were not tuned on."""
+    seed, sigma, share = 21, 0.005, 0.02
+    mesh = blocks_mesh()
+    pts, _ = sample_uniform(mesh, n, seed)
+    rng = np.random.default_rng(seed)
+    pts = add_noise(pts, sigma, rng)
+    pts, _ = replace_with_outliers(pts, share, rng)
+    return Case(
+        name="blocks",
+        kind="sharp",
+        mode="sharp",
+        points=pts,
+        mesh=mesh,
+        noise_sigma=sigma,
+        has_outliers=True,
+        target_points=2 * n,
+        seed=seed,
+        description=f"blocks (box, cylinder, tilted cube, cone; held out), {n} uniform samples, "
+        f"Gaussian noise sigma={sigma}, {share:.0%} outliers",
+    )
+
+
 def make_sparse(root: Path, n: int = CASE_POINTS) -> Case:
     """spot, density graded 10x along its longest axis, no noise."""
     seed, ratio = 12, 10.0
@@ -228,6 +271,8 @@ def build_case(name: str, root: Path, *, real_max_points: int = CASE_POINTS, poi
     """
     if name == "sharp":
         return make_sharp(root, points)
+    if name == "blocks":
+        return make_blocks(points)
     if name == "sparse":
         return make_sparse(root, points)
     if name.startswith("denoise-"):

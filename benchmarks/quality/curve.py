@@ -112,7 +112,7 @@ def run_curve(
     overrides: dict[str, Any],
     budget: float,
     marks: list[float],
-    post_passes: list[int],
+    post_passes: list[str],
     input_iqr: float,
     device: str,
 ) -> list[dict[str, Any]]:
@@ -120,7 +120,6 @@ def run_curve(
     from selfsample.io import PointCloud
     from selfsample.params import JobParams
     from selfsample.pipeline import make_trainer, post_filter_output, prepare, synthesise_output
-    from selfsample.postfilter import bilateral_filter
 
     params = JobParams(
         **{"mode": case.mode, "time_budget": budget, "points": case.target_points, "device": device, **overrides}
@@ -145,11 +144,10 @@ def run_curve(
         final["synth_seconds"] += time.perf_counter() - t_post
         own_name = "none" if own[0] == "none" else f"{own[0]}{own[1]}"
         row["series"][own_name] = scores(case, truth, final["points"], input_iqr)
-        for k in post_passes:
-            name = "none" if k == 0 else f"bilateral{k}"
+        for token in post_passes:
+            name, pts_of = _post_series(token, raw, prep.params)
             if name not in row["series"]:
-                pts = raw if k == 0 else bilateral_filter(raw, k)[0]
-                row["series"][name] = scores(case, truth, pts, input_iqr)
+                row["series"][name] = scores(case, truth, pts_of(), input_iqr)
         row["series"]["default"] = row["series"][own_name]
         points.append(row)
         main = row["series"]["default"]
@@ -175,6 +173,25 @@ def run_curve(
         "seconds": prep_seconds + float(outcome.seconds) + final["synth_seconds"],
     }
     return points, final["points"], info
+
+
+def _post_series(token: str, raw: np.ndarray, params) -> tuple[str, Any]:
+    """A ``--post-passes`` token -> (series name, points maker): a count k is k
+    bilateral passes over the whole cloud, a name is that ``post_filter``
+    with the job's pass count (to pair another filter with the variant's own)."""
+    from typing import get_args
+
+    from selfsample.params import PostFilter
+    from selfsample.pipeline import post_filter_output
+    from selfsample.postfilter import bilateral_filter
+
+    if token.isdigit():
+        k = int(token)
+        return ("none" if k == 0 else f"bilateral{k}"), (lambda: raw if k == 0 else bilateral_filter(raw, k)[0])
+    if token not in get_args(PostFilter):
+        raise SystemExit(f"--post-passes: {token!r} is neither a pass count nor one of {get_args(PostFilter)}")
+    other = params.model_copy(update={"post_filter": token})
+    return f"{token}{other.post_filter_passes}", (lambda: post_filter_output(raw, other)[0])
 
 
 def record_row(
@@ -371,7 +388,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--cases", default=",".join(DEFAULT_CASES))
     p.add_argument("--budget", type=float, default=300.0, help="training seconds (default 300, the job default)")
     p.add_argument("--marks", default=",".join(f"{m:g}" for m in MARKS), help="snapshot times (s) below the budget")
-    p.add_argument("--post-passes", default="0,1,2", help="bilateral pass counts scored at every snapshot")
+    p.add_argument(
+        "--post-passes",
+        default="0,1,2",
+        help="scored at every snapshot besides the variant's own output: bilateral pass counts, "
+        "or post_filter names (e.g. bilateral_flat)",
+    )
     p.add_argument("--out", type=Path, default=Path("bench-out/curves"))
     p.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
     p.add_argument(
@@ -403,7 +425,7 @@ def main(argv: list[str] | None = None) -> int:
         if command not in data["commands"]:
             data["commands"].append(command)
         marks = [float(m) for m in args.marks.split(",") if m.strip()]
-        post = [int(k) for k in args.post_passes.split(",") if k.strip()]
+        post = [k.strip() for k in args.post_passes.split(",") if k.strip()]
         for name in [c.strip() for c in args.cases.split(",") if c.strip()]:
             case = cases_mod.build_case(name, cases_mod.data_dir())
             truth = build_truth(case)

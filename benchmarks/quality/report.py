@@ -147,19 +147,20 @@ def criteria(results: dict[str, Any]) -> list[str]:
         rows.append((what, ours, ref, None if met is None or ours is None or ref is None else met(ours, ref)))
 
     ears = ("ear", "ear-edge")
-    if "sharp" in results["runs"]:
-        add(
-            f"sharp: edge F@{T0} above the best EAR's ({', '.join(ears)})",
-            _get(results, "sharp", "ours", f"f@{T0}"),
-            _best(results, "sharp", ears, f"f@{T0}", max),
-            above,
-        )
-        add(
-            "sharp: sharp-region normal error (in+out) below the best EAR's",
-            _get(results, "sharp", "ours", "nerr_in_out"),
-            _best(results, "sharp", ears, "nerr_in_out", min),
-            below,
-        )
+    for case, rec in results["cases"].items():
+        if rec["kind"] == "sharp" and case in results["runs"]:
+            add(
+                f"{case}: edge F@{T0} above the best EAR's ({', '.join(ears)})",
+                _get(results, case, "ours", f"f@{T0}"),
+                _best(results, case, ears, f"f@{T0}", max),
+                above,
+            )
+            add(
+                f"{case}: sharp-region normal error (in+out) below the best EAR's",
+                _get(results, case, "ours", "nerr_in_out"),
+                _best(results, case, ears, "nerr_in_out", min),
+                below,
+            )
     if "sparse" in results["runs"]:
         add(
             "sparse: density IQR at least 2.5x tighter than the input's (input IQR / IQR)",

@@ -7,7 +7,10 @@ Trains once for a fixed number of iterations (so the figures do not depend
 on the machine's speed or load), saves the EMA model, then synthesises
 the case's output size with each variant and prints the sharp criteria:
 
-* ``base``: the pipeline's own ``synthesise_output`` (post-filter off);
+* ``base``: the pipeline's own ``synthesise_output`` with the job's defaults;
+* ``p:KEY=VALUE+KEY=VALUE``: the same with job parameters overridden, and
+  with module constants where a key is dotted (``p:post_filter=bilateral_flat+edge_weight=1``,
+  ``p:selfsample.creases.ROUNDS=1``);
 * ``edge:F:W``: synthesise F times the points and keep the output size,
   drawing points labelled sharp (in the output) W times as often: more
   points on the edges, for edge recall;
@@ -124,11 +127,43 @@ def consistent(prep, model, n: int, factor: float, drop: float, autocast: bool) 
     return _finish(prep, y[keep], n, 1)
 
 
+def _with_overrides(spec: str, prep, model, n: int, autocast: bool) -> np.ndarray:
+    import dataclasses
+    import importlib
+    import json
+
+    from selfsample.pipeline import synthesise_output
+
+    params, constants = {}, []
+    for pair in spec.split("+"):
+        key, _, text = pair.partition("=")
+        try:
+            value = json.loads(text)
+        except json.JSONDecodeError:
+            value = text
+        if "." in key:
+            module, attr = key.rsplit(".", 1)
+            constants.append((importlib.import_module(module), attr, value))
+        else:
+            params[key] = value
+    saved = [(mod, attr, getattr(mod, attr)) for mod, attr, _ in constants]
+    try:
+        for mod, attr, value in constants:
+            setattr(mod, attr, value)
+        other = dataclasses.replace(prep, params=prep.params.model_copy(update=params))
+        return synthesise_output(other, model, n, autocast=autocast)[0]
+    finally:
+        for mod, attr, value in saved:
+            setattr(mod, attr, value)
+
+
 def run_variant(name: str, prep, model, n: int, autocast: bool) -> np.ndarray:
     from selfsample.pipeline import synthesise_output
 
     if name == "base":
         return synthesise_output(prep, model, n, autocast=autocast)[0]
+    if name.startswith("p:"):
+        return _with_overrides(name[2:], prep, model, n, autocast)
     if name.startswith("edge:"):
         _, factor, weight = name.split(":")
         return prep.frame.from_unit(edge_biased(prep, model, n, float(factor), float(weight), autocast))
@@ -171,7 +206,9 @@ def run_variant(name: str, prep, model, n: int, autocast: bool) -> np.ndarray:
             sharpness_angle=30.0,
             bilateral_iterations=int(passes),
         )
-    raise SystemExit(f"unknown variant {name!r} (base, edge:F:W, avgK, cons:F:Q, sub:N, bil:K, selbil:K, ear:S:E:P)")
+    raise SystemExit(
+        f"unknown variant {name!r} (base, p:K=V+K=V, edge:F:W, avgK, cons:F:Q, sub:N, bil:K, selbil:K, ear:S:E:P)"
+    )
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -48,6 +48,16 @@ def test_fandisk_truth_has_sharp_edges_and_a_sharp_region(shared_data):
     assert np.allclose(np.linalg.norm(truth.sharp_normals, axis=1), 1.0)
 
 
+def test_the_held_out_blocks_case_needs_no_data_and_has_creases_and_outliers(tmp_path):
+    a, b = cases.build_case("blocks", tmp_path), cases.build_case("blocks", tmp_path)
+    assert np.array_equal(a.points, b.points) and a.n == cases.CASE_POINTS
+    assert np.linalg.norm(a.mesh.extents) == pytest.approx(1.0)
+    truth = build_truth(a)
+    assert len(truth.edge_samples) > 1000
+    dist = truth.surface.distance(a.points)
+    assert 0.01 < np.mean(dist > 5 * a.noise_sigma) < 0.025
+
+
 def test_a_missing_data_folder_is_reported_not_crashed_on(tmp_path):
     with pytest.raises(cases.DataMissing, match="absent"):
         cases.build_case("sharp", tmp_path)

@@ -81,7 +81,7 @@ def test_degenerate_clouds_do_not_fail():
         orient_normals(np.zeros((3, 3)), np.zeros((2, 3)))
 
 
-@pytest.mark.parametrize("post_filter", ["none", "bilateral", "bilateral_flat"])
+@pytest.mark.parametrize("post_filter", ["none", "bilateral", "bilateral_flat", "crease"])
 def test_consolidated_output_normals_point_outward(post_filter):
     pts = sphere_surface(2000, seed=10, noise=0.005)
     params = JobParams(

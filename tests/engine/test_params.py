@@ -59,3 +59,29 @@ def test_synthesis_factor_defaults_to_two_in_sharp_mode_and_is_bounded():
     for bad in (0.1, 9, -1):
         with pytest.raises(ValidationError, match="synthesis_factor"):
             JobParams(synthesis_factor=bad)
+
+
+def test_sharp_mode_defaults_to_the_crease_filter_and_an_edge_weight_of_two():
+    sharp = JobParams(mode="sharp").resolved()
+    assert (sharp.post_filter, sharp.edge_weight) == ("crease", 2.0)
+    for mode in ("sparse", "denoise"):
+        assert JobParams(mode=mode).resolved().edge_weight == 1.0
+    assert JobParams(mode="sharp", edge_weight=1).resolved().edge_weight == 1.0
+    for bad in (0.5, 17):
+        with pytest.raises(ValidationError, match="edge_weight"):
+            JobParams(edge_weight=bad)
+
+
+def test_edge_weight_and_even_density_asked_for_together_are_refused_with_a_reason():
+    """Both choose which synthesised points to keep."""
+    with pytest.raises(ValidationError, match="ask for one"):
+        JobParams(mode="sharp", even_density=True, edge_weight=2)
+    assert JobParams(mode="sharp", even_density=True, edge_weight=1).resolved().even_density is True
+
+
+def test_the_one_a_client_asks_for_turns_the_modes_default_for_the_other_off():
+    sparse = JobParams(mode="sparse", edge_weight=2).resolved()
+    assert (sparse.even_density, sparse.edge_weight) == (False, 2.0)
+    sharp = JobParams(mode="sharp", even_density=True).resolved()
+    assert (sharp.even_density, sharp.edge_weight) == (True, 1.0)
+    assert JobParams(mode="sparse").resolved().even_density is True

@@ -66,8 +66,7 @@ def test_sharp_mode_puts_more_points_on_edges_and_stays_on_the_surface(noisy_cub
 
 def test_bilateral_flat_smooths_the_faces_and_leaves_sharp_labelled_points_as_g_made_them():
     pts = cube_surface(6000, noise=0.02, seed=4)
-    p = JobParams(mode="sharp").resolved()
-    assert p.post_filter == "bilateral_flat"  # sharp mode's default
+    p = JobParams(mode="sharp", post_filter="bilateral_flat").resolved()
     out, normals = post_filter_output(pts, p)
     edges = label_points(pts, Mode.sharp, p.k)
     assert 0 < edges.sum() < len(pts)
@@ -75,6 +74,18 @@ def test_bilateral_flat_smooths_the_faces_and_leaves_sharp_labelled_points_as_g_
     flat = ~edges
     assert cube_distance(out[flat]).mean() < 0.8 * cube_distance(pts[flat]).mean()
     assert normals is not None and normals.shape == pts.shape
+
+
+def test_crease_filter_moves_the_sharp_labelled_points_onto_the_faces_and_keeps_the_flats_filtered():
+    pts = cube_surface(6000, noise=0.02, seed=4)
+    p = JobParams(mode="sharp").resolved()
+    assert p.post_filter == "crease"  # sharp mode's default
+    out, normals = post_filter_output(pts, p)
+    flat_only, _ = post_filter_output(pts, p.model_copy(update={"post_filter": "bilateral_flat"}))
+    edges = label_points(pts, Mode.sharp, p.k)
+    assert np.array_equal(out[~edges], flat_only[~edges])
+    assert cube_distance(out[edges]).mean() < 0.7 * cube_distance(pts[edges]).mean()
+    assert normals is None  # moved points: the pipeline re-estimates them
 
 
 def test_output_is_in_the_input_coordinates_and_units():

@@ -128,6 +128,18 @@ def test_the_novelty_criterion_ends_a_run_that_has_stopped_improving():
     assert out.history[-1]["iteration"] == out.iterations
 
 
+@pytest.mark.parametrize("schedule, scale", [("constant", 0.3**2), ("cosine", 1.0)])
+def test_the_criterions_plateaus_cut_the_rate_only_under_the_constant_schedule(schedule, scale):
+    """The cosine schedule decays the rate itself; the plateaus still lead to the stop."""
+    trainer = make(
+        config(lr=1e-12, patience=2, eval_interval=5, min_iterations=40, max_iterations=2000, lr_schedule=schedule)
+    )
+    out = trainer.run()
+    assert out.stop_reason is StopReason.converged
+    assert trainer.criterion.drops_done == 2
+    assert trainer.lr_scale == pytest.approx(scale)
+
+
 def test_cosine_schedule_decays_from_the_full_rate_to_the_floor():
     from selfsample.train import lr_factor_at
 

@@ -1,0 +1,86 @@
+"""Crease projection: rounded creases become sharp again, flats and smooth curves stay put."""
+
+import numpy as np
+import pytest
+
+from selfsample.creases import project_to_creases
+
+
+def rounded_wedge(n: int, radius: float, concave: bool = False, seed: int = 0) -> np.ndarray:
+    """The two faces y=0 (x<0) and x=0 (y<0) of a 90-degree crease along z, the
+    crease rounded by a fillet of ``radius`` (the way G cuts a convex edge);
+    ``concave`` mirrors it into an inside corner (faces on x>0 and y>0)."""
+    rng = np.random.default_rng(seed)
+    # arc length across the profile: face, quarter circle, face
+    face = 0.5 - radius
+    arc = np.pi / 2 * radius
+    s = rng.uniform(0, 2 * face + arc, n)
+    z = rng.uniform(-0.5, 0.5, n)
+    xy = np.empty((n, 2))
+    on_a, on_arc = s < face, (s >= face) & (s < face + arc)
+    on_b = ~(on_a | on_arc)
+    xy[on_a] = np.c_[-(0.5 - s[on_a]), np.zeros(on_a.sum())]
+    t = (s[on_arc] - face) / radius  # 0..pi/2, from face a round to face b
+    xy[on_arc] = np.c_[-radius + radius * np.sin(t), -radius + radius * np.cos(t)]
+    xy[on_b] = np.c_[np.zeros(on_b.sum()), -(s[on_b] - face - arc + radius)]
+    if concave:
+        xy = -xy
+    return np.c_[xy, z]
+
+
+def wedge_distance(p: np.ndarray) -> np.ndarray:
+    """Distance to the sharp wedge: the faces x=0 and y=0 of the quadrant x<=0, y<=0."""
+    x, y = np.abs(p[:, 0]), np.abs(p[:, 1])
+    return np.where(
+        (p[:, 0] <= 0) & (p[:, 1] <= 0), np.minimum(x, y), np.hypot(np.maximum(p[:, 0], 0), np.maximum(p[:, 1], 0))
+    )
+
+
+def near_crease(p: np.ndarray, tol: float) -> int:
+    return int((np.hypot(p[:, 0], p[:, 1]) <= tol).sum())
+
+
+@pytest.mark.parametrize("concave", [False, True])
+def test_a_rounded_crease_is_projected_back_onto_its_two_faces_and_its_edge(concave):
+    pts = rounded_wedge(20_000, radius=0.02, concave=concave)
+    sign = -1.0 if concave else 1.0
+    before = wedge_distance(sign * pts)
+    out, moved = project_to_creases(pts, np.ones(len(pts), dtype=bool))
+    after = wedge_distance(sign * out)
+    rounded = before > 0.004
+    assert moved[rounded].mean() > 0.8
+    assert np.median(after[rounded]) < 0.3 * np.median(before[rounded])
+    assert near_crease(pts, 0.005) == 0 and near_crease(out, 0.005) > 200  # points on the edge itself
+
+
+def test_points_on_a_single_plane_do_not_move():
+    rng = np.random.default_rng(1)
+    pts = np.c_[rng.uniform(-1, 1, (5000, 2)), rng.normal(0, 0.002, 5000)]
+    out, moved = project_to_creases(pts, np.ones(len(pts), dtype=bool))
+    assert not moved.any() and np.array_equal(out, pts)
+
+
+def test_a_smooth_cylinder_is_not_mistaken_for_a_crease():
+    """Across a neighbourhood the normals of a wide cylinder turn by well under
+    the split angle: no two faces, so no point moves."""
+    rng = np.random.default_rng(2)
+    angle, z = rng.uniform(0, 2 * np.pi, 20_000), rng.uniform(-1, 1, 20_000)
+    pts = np.c_[np.cos(angle), np.sin(angle), z]
+    _, moved = project_to_creases(pts, np.ones(len(pts), dtype=bool))
+    assert moved.mean() < 0.01
+
+
+def test_only_the_selected_points_move():
+    pts = rounded_wedge(8000, radius=0.02, seed=3)
+    which = np.zeros(len(pts), dtype=bool)
+    which[::2] = True
+    out, moved = project_to_creases(pts, which)
+    assert not moved[~which].any()
+    assert np.array_equal(out[~which], pts[~which])
+    assert moved[which].any()
+
+
+def test_too_few_points_come_back_unchanged():
+    pts = rounded_wedge(10, radius=0.02)
+    out, moved = project_to_creases(pts, np.ones(10, dtype=bool))
+    assert np.array_equal(out, pts) and not moved.any()
