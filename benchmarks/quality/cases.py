@@ -133,16 +133,16 @@ def sample_graded(mesh: trimesh.Trimesh, n: int, ratio: float, seed: int, pool_f
     return pool[pick]
 
 
-def make_sharp(root: Path, n: int = CASE_POINTS) -> Case:
-    """fandisk, uniform, noise 0.5% of the diagonal, 2% outliers."""
-    seed, sigma, share = 11, 0.005, 0.02
-    mesh = normalised_mesh(root / "fandisk.obj")
+def noisy_sharp_case(name: str, mesh: trimesh.Trimesh, n: int, seed: int, what: str) -> Case:
+    """A sharp-mode case: ``n`` uniform samples of ``mesh``, noise 0.5% of the
+    diagonal, 2% of the points replaced by outliers."""
+    sigma, share = 0.005, 0.02
     pts, _ = sample_uniform(mesh, n, seed)
     rng = np.random.default_rng(seed)
     pts = add_noise(pts, sigma, rng)
     pts, _ = replace_with_outliers(pts, share, rng)
     return Case(
-        name="sharp",
+        name=name,
         kind="sharp",
         mode="sharp",
         points=pts,
@@ -151,8 +151,13 @@ def make_sharp(root: Path, n: int = CASE_POINTS) -> Case:
         has_outliers=True,
         target_points=2 * n,
         seed=seed,
-        description=f"fandisk, {n} uniform samples, Gaussian noise sigma={sigma} (of the diagonal), {share:.0%} outliers",
+        description=f"{what}, {n} uniform samples, Gaussian noise sigma={sigma} (of the diagonal), {share:.0%} outliers",
     )
+
+
+def make_sharp(root: Path, n: int = CASE_POINTS) -> Case:
+    """fandisk, uniform, noise 0.5% of the diagonal, 2% outliers."""
+    return noisy_sharp_case("sharp", normalised_mesh(root / "fandisk.obj"), n, 11, "fandisk")
 
 
 def blocks_mesh() -> trimesh.Trimesh:
@@ -177,25 +182,7 @@ def make_blocks(n: int = CASE_POINTS) -> Case:
     """The held-out sharp case: :func:`blocks_mesh` (no data file), noised like
     ``sharp``. Added after the sharp defaults were chosen on fandisk, to see
     them on a shape they were not tuned on."""
-    seed, sigma, share = 21, 0.005, 0.02
-    mesh = blocks_mesh()
-    pts, _ = sample_uniform(mesh, n, seed)
-    rng = np.random.default_rng(seed)
-    pts = add_noise(pts, sigma, rng)
-    pts, _ = replace_with_outliers(pts, share, rng)
-    return Case(
-        name="blocks",
-        kind="sharp",
-        mode="sharp",
-        points=pts,
-        mesh=mesh,
-        noise_sigma=sigma,
-        has_outliers=True,
-        target_points=2 * n,
-        seed=seed,
-        description=f"blocks (box, cylinder, tilted cube, cone; held out), {n} uniform samples, "
-        f"Gaussian noise sigma={sigma}, {share:.0%} outliers",
-    )
+    return noisy_sharp_case("blocks", blocks_mesh(), n, 21, "blocks (box, cylinder, tilted cube, cone; held out)")
 
 
 def make_sparse(root: Path, n: int = CASE_POINTS) -> Case:

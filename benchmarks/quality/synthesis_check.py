@@ -130,17 +130,13 @@ def consistent(prep, model, n: int, factor: float, drop: float, autocast: bool) 
 def _with_overrides(spec: str, prep, model, n: int, autocast: bool) -> np.ndarray:
     import dataclasses
     import importlib
-    import json
 
     from selfsample.pipeline import synthesise_output
 
+    from .__main__ import _param
+
     params, constants = {}, []
-    for pair in spec.split("+"):
-        key, _, text = pair.partition("=")
-        try:
-            value = json.loads(text)
-        except json.JSONDecodeError:
-            value = text
+    for key, value in (_param(pair) for pair in spec.split("+")):
         if "." in key:
             module, attr = key.rsplit(".", 1)
             constants.append((importlib.import_module(module), attr, value))
