@@ -15,6 +15,8 @@ from the paper").
 
 from __future__ import annotations
 
+import math
+
 import torch
 
 from selfsample.knn import gather, knn
@@ -78,10 +80,39 @@ def plane_chamfer(
         centre = nb.mean(dim=2)
         dev = nb - centre.unsqueeze(2)
         cov = dev.transpose(-1, -2) @ dev  # (B, M, 3, 3)
-        normal = torch.linalg.eigh(cov.float())[1][..., 0]  # smallest eigenvalue's vector
+        normal = smallest_eigenvector(cov.float())
         nearest = nb[:, :, 0]
     d_plane = ((pred - centre) * normal).sum(-1).pow(2)
     d_point = (pred - nearest).pow(2).sum(-1)
     d_pt = ((1 - point_weight) * d_plane + point_weight * d_point + 1e-12).sqrt()
     d_tp = (nearest_sq(target, pred) + 1e-12).sqrt()
     return d_pt.mean(dim=1).mean() + backward_weight * d_tp.mean(dim=1).mean()
+
+
+def smallest_eigenvector(cov: torch.Tensor) -> torch.Tensor:
+    """(..., 3, 3) symmetric PSD -> (..., 3) unit eigenvector of the smallest eigenvalue.
+
+    Closed form (the trigonometric solution of the characteristic cubic,
+    then the largest cross product of two rows of ``cov - lambda I``):
+    a dozen elementwise passes where batched ``torch.linalg.eigh`` calls
+    LAPACK once per matrix, 5-10x slower on CPU for the loss's 4,096
+    planes. Within 0.05 degrees of ``eigh`` on plane-like covariances
+    (a few degrees where the two smallest eigenvalues nearly tie, where the
+    plane is ill-defined anyway); the sign is arbitrary.
+    """
+    cov = cov / cov.diagonal(dim1=-2, dim2=-1).sum(-1).clamp_min(1e-30)[..., None, None]
+    a00, a11, a22 = cov[..., 0, 0], cov[..., 1, 1], cov[..., 2, 2]
+    a01, a02, a12 = cov[..., 0, 1], cov[..., 0, 2], cov[..., 1, 2]
+    q = (a00 + a11 + a22) / 3
+    b00, b11, b22 = a00 - q, a11 - q, a22 - q
+    p = ((b00 * b00 + b11 * b11 + b22 * b22 + 2 * (a01 * a01 + a02 * a02 + a12 * a12)) / 6).clamp_min(1e-30).sqrt()
+    det = b00 * (b11 * b22 - a12 * a12) - a01 * (a01 * b22 - a12 * a02) + a02 * (a01 * a12 - b11 * a02)
+    phi = torch.acos((det / (2 * p**3)).clamp(-1, 1)) / 3
+    lam = q + 2 * p * torch.cos(phi + 2 * math.pi / 3)  # the smallest of the three roots
+    r0 = torch.stack([a00 - lam, a01, a02], -1)
+    r1 = torch.stack([a01, a11 - lam, a12], -1)
+    r2 = torch.stack([a02, a12, a22 - lam], -1)
+    crosses = torch.stack([torch.linalg.cross(r0, r1), torch.linalg.cross(r0, r2), torch.linalg.cross(r1, r2)], -2)
+    best = crosses.norm(dim=-1).argmax(-1, keepdim=True)  # (..., 1)
+    v = torch.gather(crosses, -2, best[..., None].expand(*best.shape, 3)).squeeze(-2)
+    return v / v.norm(dim=-1, keepdim=True).clamp_min(1e-30)

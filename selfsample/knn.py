@@ -11,6 +11,9 @@ benchmarks.speed.training`` times the whole step); on CUDA a chunked
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 import torch
 from scipy.spatial import cKDTree
@@ -18,6 +21,18 @@ from scipy.spatial import cKDTree
 # Rows of the distance matrix computed at once on CUDA: 4096 x 16384 floats
 # is 256 MiB, small next to any card this runs on.
 _CUDA_CHUNK = 4096
+# The batch's clouds are searched side by side, on as many threads as torch
+# may use (a worker limited to one core gets one): scipy releases the GIL
+# while it builds and queries, and torch's own threads sleep meanwhile
+# (OMP_WAIT_POLICY=PASSIVE, see selfsample/__init__.py). Measured on two
+# cores: 171 -> 140 ms per training step. The pool is made once per process
+# (starting threads per call costs more than it saves) and anew in a forked
+# child such as an RQ work horse, which has none of its parent's threads.
+_POOL: tuple[tuple[int, int], ThreadPoolExecutor] | None = None
+# Gathers of this many channels or more go through index_select, whose
+# backward (index_add) is 2-2.5x faster than gather's scatter_add on CPU;
+# for a few channels (coordinates) gather is the faster of the two.
+_INDEX_SELECT_MIN_CHANNELS = 8
 
 
 @torch.no_grad()
@@ -36,18 +51,33 @@ def knn(query: torch.Tensor, ref: torch.Tensor, k: int) -> torch.Tensor:
     return _knn_dense(query, ref, k)
 
 
+def _pool(threads: int) -> ThreadPoolExecutor:
+    global _POOL
+    key = (os.getpid(), threads)
+    if _POOL is None or _POOL[0] != key:
+        _POOL = (key, ThreadPoolExecutor(max_workers=threads, thread_name_prefix="knn"))
+    return _POOL[1]
+
+
 def _knn_kdtree(query: torch.Tensor, ref: torch.Tensor, k: int) -> torch.Tensor:
     q = query.detach().float().numpy()
     r = ref.detach().float().numpy()
     out = np.empty((q.shape[0], q.shape[1], k), dtype=np.int64)
-    for b in range(q.shape[0]):
+
+    def search(b: int) -> None:
         # balanced_tree=False builds ~2x faster and queries as fast on
-        # the uniform-ish subsets this sees.
+        # the uniform-ish subsets this sees; one worker per tree (the
+        # pool already runs the batch's trees in parallel).
         tree = cKDTree(r[b], balanced_tree=False, compact_nodes=False)
-        # One worker: the queries are small and thread start-up costs more
-        # than it saves (measured: 0.20 -> 0.16 s per training iteration).
         _, idx = tree.query(q[b], k=k, workers=1)
         out[b] = idx.reshape(q.shape[1], k)
+
+    threads = min(q.shape[0], torch.get_num_threads())
+    if threads < 2:
+        for b in range(q.shape[0]):
+            search(b)
+    else:
+        list(_pool(threads).map(search, range(q.shape[0])))
     return torch.from_numpy(out)
 
 
@@ -67,6 +97,11 @@ def gather(points: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
     Shapes: points (B, N, C), idx (B, M) or (B, M, k) -> (B, M, C) or (B, M, k, C).
     """
     b, n, c = points.shape
-    flat = idx.reshape(b, -1).to(points.device)
+    idx = idx.to(points.device)
+    if c >= _INDEX_SELECT_MIN_CHANNELS:
+        offsets = torch.arange(b, device=points.device).mul_(n).view(b, *([1] * (idx.dim() - 1)))
+        rows = (idx + offsets).reshape(-1)
+        return points.reshape(b * n, c).index_select(0, rows).reshape(*idx.shape, c)
+    flat = idx.reshape(b, -1)
     out = torch.gather(points, 1, flat.unsqueeze(-1).expand(-1, -1, c))
     return out.reshape(*idx.shape, c)

@@ -94,19 +94,21 @@ class SharedMLP(nn.Module):
 
 
 def _neighbour_scale(rel: torch.Tensor) -> torch.Tensor:
-    """Mean neighbour distance of a level, a constant for autograd."""
+    """Mean neighbour distance of a level (rel: (B, M, k, 3)), a constant for autograd."""
     return rel.detach().norm(dim=-1).mean().clamp_min(1e-8)
 
 
 class SetAbstraction(nn.Module):
     """Group k neighbours of each centre, run a shared MLP on each pair, max-pool.
 
-    The first pair layer ``W [rel; f_j]`` is split into ``W_f f_j + W_r rel``:
-    ``W_f f_j`` is computed once per point and gathered, rather than once
-    per (centre, neighbour) pair -- the same function for k times less
-    work. Only the first ``spec.pair_layers`` widths run per pair; the rest
-    run per centre after pooling (``pair_layers = len(mlp)`` is the
-    original PointNet++ layer).
+    The first pair layer ``W [rel; f_j]``, with ``rel = (x_j - x_i) / s``,
+    is split into ``(W_f f_j + W_r x_j / s) - W_r x_i / s``: the first term
+    is computed once per point and gathered, the second once per centre,
+    rather than both once per (centre, neighbour) pair -- the same function
+    for k times less work (and no matrix product with three-wide operands
+    per pair, which runs at a few GFLOP/s on CPU). Only the first
+    ``spec.pair_layers`` widths run per pair; the rest run per centre after
+    pooling (``pair_layers = len(mlp)`` is the original PointNet++ layer).
     """
 
     def __init__(self, spec: LevelSpec, in_channels: int):
@@ -120,19 +122,37 @@ class SetAbstraction(nn.Module):
         self.pair_mlp = SharedMLP(widths[:n_pair])
         self.centre_mlp = SharedMLP(widths[n_pair - 1 :])
 
-    def forward(self, xyz: torch.Tensor, feat: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """(B, N, 3), (B, N, C) -> centres (B, M, 3), features (B, M, C')."""
+    def forward(
+        self, xyz: torch.Tensor, feat: torch.Tensor, known: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(B, N, 3), (B, N, C) -> centres (B, M, 3), features (B, M, C'), and
+        the neighbour indices (B, M, k) into ``xyz``.
+
+        ``known``, when given, holds the nearest neighbours in ``xyz`` of
+        every point of ``xyz`` (nearest first, at least k of them): the
+        centres are a prefix of ``xyz``, so their neighbours are its first
+        rows and no search is needed.
+        """
         m = max(1, int(xyz.shape[1] * self.spec.ratio))
         k = min(self.spec.k, xyz.shape[1])
         centres = xyz[:, :m]
-        idx = knn(centres, xyz, k)  # (B, M, k)
-        rel = gather(xyz, idx) - centres.unsqueeze(2)  # (B, M, k, 3)
-        rel = rel / _neighbour_scale(rel)
-        h = gather(self.point_proj(feat), idx) + self.rel_proj(rel)
+        if known is not None and known.shape[1] == xyz.shape[1] and known.shape[2] >= k:
+            idx = known[:, :m, :k]
+        else:
+            idx = knn(centres, xyz, k)  # (B, M, k)
+        scale = _neighbour_scale(gather(xyz, idx) - centres.unsqueeze(2))
+        # In fp32 even under autocast: the two terms are ~1/s times larger
+        # than their difference, which bf16's 8 bits would not resolve.
+        with torch.autocast(xyz.device.type, enabled=False):
+            per_point = self.rel_proj(xyz / scale)  # (B, N, C)
+            # Negated here, per centre, so that backward only sums the
+            # broadcast (subtracting it would negate a per-pair gradient).
+            minus_centre = self.rel_proj(centres / -scale)  # (B, M, C)
+        h = gather(self.point_proj(feat) + per_point, idx) + minus_centre.unsqueeze(2)
         c = h.shape[-1]
         h = self.first_norm(h.reshape(-1, c)).reshape(h.shape)
         h = self.pair_mlp(h).max(dim=2).values
-        return centres, self.centre_mlp(h)
+        return centres, self.centre_mlp(h), idx
 
 
 class FeaturePropagation(nn.Module):
@@ -205,8 +225,12 @@ class Generator(nn.Module):
     def forward(self, xyz: torch.Tensor) -> torch.Tensor:
         """(B, M, 3) source points in random order -> (B, M, 3) offsets."""
         xyzs, feats = [xyz], [xyz]
+        known = None
         for sa in self.sa:
-            c, f = sa(xyzs[-1], feats[-1])
+            c, f, idx = sa(xyzs[-1], feats[-1], known)
+            # A level that kept every point searched all of them: the next
+            # level's centres (a prefix) have their neighbours in idx.
+            known = idx if c.shape[1] == xyzs[-1].shape[1] else None
             xyzs.append(c)
             feats.append(f)
         h = feats[-1]

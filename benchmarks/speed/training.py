@@ -5,11 +5,15 @@ and the wall time to stop on ../shared/data/anchor.xyz.
     python -m benchmarks.speed.training --sizes 2048,4096 --iterations 20
     python -m benchmarks.speed.training --anchor --budget 300  # time to stop on anchor.xyz
 
-Two engines run side by side in the same invocation: ``before`` (the
-network, precision and loss the engine had before issue 10: fp32, three
-MLP layers per neighbour pair, squared Chamfer) and ``after`` (what
-``selfsample.pipeline`` configures today for sharp mode, its loss
-included). Targets are 4x the source, as the pipeline's default.
+Two engines run side by side in the same invocation: ``before`` is the
+engine as it was before issue 10, its own code (commit ``BEFORE_COMMIT``,
+unpacked with ``git archive`` into a temporary folder that the child
+imports ``selfsample`` from: fp32, three MLP layers per neighbour pair,
+squared Chamfer, and that commit's neighbour search and gathers);
+``after`` is what ``selfsample.pipeline`` configures today for sharp
+mode, its loss included. Targets are 4x the source, as the pipeline's
+default. ``before`` needs git and this repository's history; without
+them only ``after`` runs.
 
 A shared virtual machine drifts by 10-20% over minutes, so ``--rounds``
 runs the engines' children in turn that many times and prints each
@@ -28,6 +32,7 @@ import os
 import resource
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -35,17 +40,32 @@ REPO = Path(__file__).resolve().parents[2]
 ANCHOR = REPO.parent / "shared" / "data" / "anchor.xyz"
 
 
+# The last commit before issue 10 changed the engine (2026-12-14).
+BEFORE_COMMIT = "97c89a5"
+
+
 def engine_settings(engine: str, device: str) -> dict:
-    """TrainConfig fields that differ between the two engines."""
+    """TrainConfig fields of today's engine that the pre-issue one lacked (its
+    defaults were its settings: fp32 on CPU, three pair layers, squared loss)."""
     import torch
 
     from selfsample import pipeline
-    from selfsample.network import NetworkSpec
 
     if engine == "before":
-        return {"autocast": device == "cuda", "spec": NetworkSpec().with_pair_layers(3), "loss": "squared"}
+        return {}
     cfg = pipeline.train_config(pipeline.JobParams(mode="sharp").resolved(), 64, device=torch.device(device))
-    return {"autocast": cfg.autocast, "spec": cfg.spec, "loss": cfg.loss}
+    return {"autocast": cfg.autocast, "spec": cfg.spec, "loss": cfg.loss, "lr_schedule": "constant"}
+
+
+def unpack_before(into: Path) -> Path | None:
+    """The pre-issue engine's ``selfsample`` package under ``into``, or None without git history."""
+    archive = subprocess.run(
+        ["git", "-C", str(REPO), "archive", BEFORE_COMMIT, "selfsample"], capture_output=True, check=False
+    )
+    if archive.returncode != 0:
+        return None
+    subprocess.run(["tar", "-x", "-C", str(into)], input=archive.stdout, check=True)
+    return into
 
 
 def measure(device: str, size: int, iterations: int, batch: int, threads: int | None, engine: str = "after") -> dict:
@@ -75,7 +95,6 @@ def measure(device: str, size: int, iterations: int, batch: int, threads: int | 
         p_source=0.2,
         seed=0,
         target_size=4 * size,
-        lr_schedule="constant",
         **engine_settings(engine, device),
     )
     trainer = Trainer(pts, labels, cfg, torch.device(device))
@@ -108,7 +127,12 @@ def measure(device: str, size: int, iterations: int, batch: int, threads: int | 
     }
 
 
-def run_child(device: str, size: int, iterations: int, batch: int, threads: int | None, engine: str) -> dict:
+def run_child(
+    device: str, size: int, iterations: int, batch: int, threads: int | None, engine: str, before: Path | None
+) -> dict:
+    """One engine's figures from a fresh process. ``before``'s runs in the
+    unpacked pre-issue package's folder, so ``import selfsample`` finds that
+    package first and ``benchmarks`` is found through PYTHONPATH."""
     cmd = [
         sys.executable,
         "-m",
@@ -125,7 +149,12 @@ def run_child(device: str, size: int, iterations: int, batch: int, threads: int 
     ]
     if threads:
         cmd += ["--threads", str(threads)]
-    out = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, check=True)
+    cwd, env = REPO, None
+    if engine == "before":
+        if before is None:
+            raise ValueError("the before engine needs its unpacked package")
+        cwd, env = before, {**os.environ, "PYTHONPATH": str(REPO)}
+    out = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
@@ -180,29 +209,41 @@ def main() -> None:
     import torch
 
     devices = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
-    print(f"load average {os.getloadavg()[0]:.2f}")
-    print(
-        f"{'engine':6} {'device':6} {'subset':>7} {'batch':>5} {'threads':>7} {'it/s':>8} {'ms/it':>8} "
-        f"{'point-it/s':>10} {'peak MiB':>9}"
-    )
-    for device in devices:
-        for size in (int(s) for s in args.sizes.split(",")):
-            engines = args.engines.split(",")
-            runs: dict[str, list[dict]] = {e: [] for e in engines}
-            for _ in range(args.rounds):
-                for engine in engines:
-                    runs[engine].append(run_child(device, size, args.iterations, args.batch, args.threads, engine))
-            for engine in engines:
-                r = median_run(runs[engine])
-                print(
-                    f"{r['engine']:6} {r['device']:6} {r['subset']:7d} {r['batch']:5d} {r['threads']:7d} "
-                    f"{r['it_per_s']:8.2f} {r['ms_per_it']:8.1f} {r['point_it_per_s']:10.0f} "
-                    f"{r['peak_mib']:9.0f}",
-                    flush=True,
-                )
+    engines = args.engines.split(",")
+    with tempfile.TemporaryDirectory(prefix="selfsample-before-") as tmp:
+        before = unpack_before(Path(tmp)) if "before" in engines else None
+        if "before" in engines and before is None:
+            print(f"before: skipped (no git history with commit {BEFORE_COMMIT} here)")
+            engines.remove("before")
+        print(f"load average {os.getloadavg()[0]:.2f}")
+        print(
+            f"{'engine':6} {'device':6} {'subset':>7} {'batch':>5} {'threads':>7} {'it/s':>8} {'ms/it':>8} "
+            f"{'point-it/s':>10} {'peak MiB':>9}"
+        )
+        for device in devices:
+            for size in (int(s) for s in args.sizes.split(",")):
+                print_side_by_side(args, device, size, engines, before)
     if args.anchor:
         for device in devices:
             time_to_stop(args.budget, device)
+
+
+def print_side_by_side(
+    args: argparse.Namespace, device: str, size: int, engines: list[str], before: Path | None
+) -> None:
+    """Each engine's median run; the engines' children take turns, round by round."""
+    runs: dict[str, list[dict]] = {e: [] for e in engines}
+    for _ in range(args.rounds):
+        for engine in engines:
+            runs[engine].append(run_child(device, size, args.iterations, args.batch, args.threads, engine, before))
+    for engine in engines:
+        r = median_run(runs[engine])
+        print(
+            f"{r['engine']:6} {r['device']:6} {r['subset']:7d} {r['batch']:5d} {r['threads']:7d} "
+            f"{r['it_per_s']:8.2f} {r['ms_per_it']:8.1f} {r['point_it_per_s']:10.0f} "
+            f"{r['peak_mib']:9.0f}",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

@@ -1,9 +1,11 @@
-"""The Chamfer losses (selfsample/chamfer.py): the brute-force value and gradient, found through kNN; the plane variant's pull onto the surface under noisy targets."""
+"""The Chamfer losses (selfsample/chamfer.py): the brute-force value and gradient, found through kNN; the plane variant's pull onto the surface under noisy targets, and its closed-form plane normals."""
+
+import math
 
 import pytest
 import torch
 
-from selfsample.chamfer import chamfer, plane_chamfer
+from selfsample.chamfer import chamfer, plane_chamfer, smallest_eigenvector
 
 
 def brute_chamfer(p: torch.Tensor, q: torch.Tensor, squared: bool = True) -> torch.Tensor:
@@ -63,3 +65,17 @@ def test_plane_chamfer_pulls_a_point_off_the_plane_along_the_normal():
 def test_plane_chamfer_of_a_set_with_itself_is_near_zero():
     p = _noisy_plane(500, 0.0, seed=5)
     assert float(plane_chamfer(p, p.clone())) < 1e-5
+
+
+def test_smallest_eigenvector_matches_eigh_on_plane_like_covariances():
+    g = torch.Generator().manual_seed(5)
+    spread = torch.tensor([1.0, 0.6, 0.05], dtype=torch.float64)
+    rotations = torch.linalg.qr(torch.randn(500, 3, 3, generator=g, dtype=torch.float64))[0]
+    nb = (torch.randn(500, 8, 3, generator=g, dtype=torch.float64) * spread) @ rotations * 0.01
+    dev = nb - nb.mean(dim=1, keepdim=True)
+    cov = (dev.transpose(-1, -2) @ dev).float()
+    ours = smallest_eigenvector(cov)
+    reference = torch.linalg.eigh(cov.double())[1][..., 0].float()
+    assert torch.allclose(ours.norm(dim=-1), torch.ones(500), atol=1e-5)
+    cos = (ours * reference).sum(-1).abs()
+    assert cos.min() > math.cos(math.radians(0.5))

@@ -1,5 +1,7 @@
 """Neighbour search (selfsample/knn.py): the exact k nearest, on either device path, and a gather that keeps gradients."""
 
+import multiprocessing
+
 import pytest
 import torch
 
@@ -38,3 +40,40 @@ def test_the_dense_cuda_path_agrees_with_the_kdtree_path():
     g = torch.Generator().manual_seed(2)
     q, r = torch.rand(2, 300, 3, generator=g), torch.rand(2, 500, 3, generator=g)
     assert torch.equal(_knn_dense(q, r, 4), _knn_kdtree(q, r, 4))
+
+
+def test_gather_of_wide_features_gives_torch_gathers_values_and_gradients():
+    # 8 channels and more take index_select, fewer torch.gather: both must agree with it.
+    g = torch.Generator().manual_seed(2)
+    for channels in (3, 8, 32):
+        pts = torch.randn(2, 50, channels, generator=g, requires_grad=True)
+        idx = torch.randint(0, 50, (2, 20, 4), generator=g)
+        weights = torch.randn(2, 20, 4, channels, generator=g)
+        (gather(pts, idx) * weights).sum().backward()
+        ours = pts.grad.clone()
+        pts.grad = None
+        flat = idx.reshape(2, -1, 1).expand(-1, -1, channels)
+        reference = torch.gather(pts, 1, flat).reshape(2, 20, 4, channels)
+        (reference * weights).sum().backward()
+        assert torch.equal(gather(pts, idx), reference)
+        assert torch.allclose(ours, pts.grad, atol=1e-6)
+
+
+def _search_in_child(queue) -> None:
+    g = torch.Generator().manual_seed(3)
+    pts = torch.rand(2, 100, 3, generator=g)
+    queue.put(knn(pts, pts, 4).shape)
+
+
+def test_a_forked_child_searches_a_batch_after_its_parent_did():
+    # The batch's searches run on a thread pool; a forked child (an RQ work
+    # horse) has none of its parent's threads and must make its own.
+    pts = torch.rand(2, 100, 3)
+    assert knn(pts, pts, 4).shape == (2, 100, 4)
+    ctx = multiprocessing.get_context("fork")
+    queue = ctx.Queue()
+    child = ctx.Process(target=_search_in_child, args=(queue,))
+    child.start()
+    child.join(timeout=30)
+    assert child.exitcode == 0, "the child hung or failed searching"
+    assert queue.get(timeout=5) == (2, 100, 4)
