@@ -123,7 +123,15 @@ class Prepared:
         denser subset shows it the same shapes at a finer resolution: in
         sharp mode twice the points measured better at the edges (README,
         "Departures from the paper"); where denoising is the point,
-        training's size averages more noise away."""
+        training's size averages more noise away.
+
+        The larger subsets are drawn without a target: one drawn first would
+        take positives the source needs once subsets near half the input,
+        and a source with another share of positives than training's is
+        input G never saw (a 4,000-point noisy cube with 1,024-point
+        subsets: training sources held 0.1% positives, 2,000-point
+        synthesis sources with a target 88%, and the output lay 0.10 off
+        the surface instead of 0.009)."""
         train = self.sampler(rng)
         factor = self.params.synthesis_factor or 1.0  # resolved params always carry it
         m = min(max(1, round(self.subset_size * factor)), len(self.unit) // 2)
@@ -131,7 +139,7 @@ class Prepared:
             return train
         share = train.source_positives / train.subset_size
         labels = self.labels if self.balanced else None
-        return SubsetSampler(labels, m, share, share, rng, n_points=len(self.unit), target_size=m)
+        return SubsetSampler(labels, m, share, share, rng, n_points=len(self.unit), target_size=0)
 
 
 def inliers_and_labels(unit: np.ndarray, p: JobParams) -> tuple[np.ndarray, np.ndarray]:

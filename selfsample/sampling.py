@@ -19,6 +19,11 @@ and the reference code (``../shared/reference/NOTES.md``: "a source S with
 fraction p_S of positives") agree on positives, and with the demo values
 (p_T/p_S = 0.85/0.2) that is what makes the source "mostly negative".
 
+A sampler built with ``target_size=0`` draws sources only (synthesis,
+which never uses a target): the source then has the whole cloud to draw
+from, so it keeps its share of positives even when it is half the cloud,
+where a target drawn first would have taken the positives it needs.
+
 When a class runs short -- fewer positives than T asks for, or too few
 left for S after T took its share -- the subset is topped up from the other
 class, so subsets always have exactly ``m`` points. Without labels (or with
@@ -50,7 +55,8 @@ class SubsetSampler:
         n_points: int | None = None,
         target_size: int | None = None,
     ) -> None:
-        """``n_points`` is needed only when ``labels`` is None (plain random subsets)."""
+        """``n_points`` is needed only when ``labels`` is None (plain random
+        subsets); ``target_size=0`` draws sources only (empty targets)."""
         if labels is None:
             if n_points is None:
                 raise ValueError("without labels, n_points must be given")
@@ -59,13 +65,16 @@ class SubsetSampler:
         if n_points is not None and n_points != labels.shape[0]:
             raise ValueError(f"n_points={n_points} but {labels.shape[0]} labels")
         n = labels.shape[0]
-        if subset_size < 1 or 2 * subset_size > n:
+        target_size = subset_size if target_size is None else int(target_size)
+        if target_size == 0:
+            if subset_size < 1 or subset_size > n:
+                raise ValueError(f"subset_size={subset_size} must be between 1 and the {n} points")
+        elif subset_size < 1 or 2 * subset_size > n:
             raise ValueError(
                 f"subset_size={subset_size} must be between 1 and half the points ({n // 2}) "
                 "so source and target can be disjoint"
             )
-        target_size = subset_size if target_size is None else int(target_size)
-        if target_size < subset_size or target_size + subset_size > n:
+        elif target_size < subset_size or target_size + subset_size > n:
             raise ValueError(
                 f"target_size={target_size} must lie between subset_size={subset_size} and "
                 f"{n - subset_size} (the points the source leaves)"

@@ -38,3 +38,18 @@ def test_factor_two_doubles_the_subset_and_keeps_the_share_of_positives():
 def test_synthesis_subsets_never_exceed_half_the_input():
     prep = _prepared(3000, synthesis_factor=8)
     assert prep.synthesis_sampler(np.random.default_rng(0)).subset_size == len(prep.unit) // 2
+
+
+def test_synthesis_subsets_of_half_the_input_keep_trainings_share_of_positives():
+    # Subsets a quarter of a noisy cube whose labels mark many points: the
+    # training target takes nearly every positive, so training sources hold
+    # almost none, and synthesis sources (twice as large) must hold as few.
+    cloud = PointCloud(cube_surface(4000, noise=0.02, seed=7), None)
+    prep = prepare(cloud, JobParams(mode="sharp", device="cpu", subset_size=1024, p_target=0.85))
+    train = prep.sampler(np.random.default_rng(0))
+    synth = prep.synthesis_sampler(np.random.default_rng(0))
+    assert synth.subset_size == len(prep.unit) // 2
+    source, target = synth.sample()
+    assert len(np.unique(source)) == synth.subset_size and target.size == 0
+    share = train.source_positives / train.subset_size
+    assert abs(prep.labels[source].mean() - share) < 2 / synth.subset_size
