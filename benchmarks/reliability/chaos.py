@@ -49,6 +49,12 @@ CHAOS_JOB = {
     "batch_size": "1",
     "time_budget": "300",
     "device": "cpu",
+    # The flat points' bilateral pass without the crease projection, and no
+    # 2x oversampling for edge weighting: synthesis still takes seconds (it
+    # is hit every time), but 4 s rather than 16 s, and the CI test
+    # synthesises three times.
+    "post_filter": "bilateral_flat",
+    "edge_weight": "1",
 }
 """Seconds of work per attempt, with a synthesis and a result write long enough to be hit."""
 

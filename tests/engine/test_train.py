@@ -122,7 +122,9 @@ def test_asking_for_cuda_without_one_is_a_clear_error():
 def test_the_novelty_criterion_ends_a_run_that_has_stopped_improving():
     """With a vanishing learning rate nothing changes: the run must end as
     converged soon after min_iterations, long before max_iterations."""
-    out = make(config(lr=1e-12, patience=2, eval_interval=5, min_iterations=40, max_iterations=2000)).run()
+    out = make(
+        config(subset_size=64, lr=1e-12, patience=2, eval_interval=5, min_iterations=40, max_iterations=2000)
+    ).run()
     assert out.stop_reason is StopReason.converged
     assert 40 <= out.iterations < 400  # long before max_iterations
     assert out.history[-1]["iteration"] == out.iterations
@@ -132,7 +134,15 @@ def test_the_novelty_criterion_ends_a_run_that_has_stopped_improving():
 def test_the_criterions_plateaus_cut_the_rate_only_under_the_constant_schedule(schedule, scale):
     """The cosine schedule decays the rate itself; the plateaus still lead to the stop."""
     trainer = make(
-        config(lr=1e-12, patience=2, eval_interval=5, min_iterations=40, max_iterations=2000, lr_schedule=schedule)
+        config(
+            subset_size=64,
+            lr=1e-12,
+            patience=2,
+            eval_interval=5,
+            min_iterations=40,
+            max_iterations=2000,
+            lr_schedule=schedule,
+        )
     )
     out = trainer.run()
     assert out.stop_reason is StopReason.converged
