@@ -12,7 +12,11 @@ benchmarks.speed.training`` times the whole step); on CUDA a chunked
 from __future__ import annotations
 
 import os
+import signal
+import threading
+from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
 
 import numpy as np
 import torch
@@ -77,8 +81,34 @@ def _knn_kdtree(query: torch.Tensor, ref: torch.Tensor, k: int) -> torch.Tensor:
         for b in range(q.shape[0]):
             search(b)
     else:
-        list(_pool(threads).map(search, range(q.shape[0])))
+        with _alarm_deferred():
+            list(_pool(threads).map(search, range(q.shape[0])))
     return torch.from_numpy(out)
+
+
+@contextmanager
+def _alarm_deferred() -> Iterator[None]:
+    """SIGALRM's handler runs after the block, not inside it.
+
+    RQ's job timeout raises its exception from that handler. Raised inside
+    the pool's wait it once left a work horse hanging instead of failing
+    the job (a CI run: the horse was killed a minute later); deferred, it
+    is raised here, once the searches are done, as it was before the pool.
+    Handlers can only be swapped from the main thread; elsewhere (and for
+    a handler not set from Python) the block runs as it is.
+    """
+    previous = signal.getsignal(signal.SIGALRM)
+    if threading.current_thread() is not threading.main_thread() or previous is None:
+        yield
+        return
+    fired: list[int] = []
+    signal.signal(signal.SIGALRM, lambda signum, frame: fired.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGALRM, previous)
+        if fired:
+            signal.raise_signal(signal.SIGALRM)
 
 
 def _knn_dense(query: torch.Tensor, ref: torch.Tensor, k: int) -> torch.Tensor:

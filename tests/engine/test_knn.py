@@ -1,6 +1,7 @@
 """Neighbour search (selfsample/knn.py): the exact k nearest, on either device path, and a gather that keeps gradients."""
 
 import multiprocessing
+import signal
 
 import pytest
 import torch
@@ -77,3 +78,25 @@ def test_a_forked_child_searches_a_batch_after_its_parent_did():
     child.join(timeout=30)
     assert child.exitcode == 0, "the child hung or failed searching"
     assert queue.get(timeout=5) == (2, 100, 4)
+
+
+def test_an_alarm_during_a_batched_search_is_raised_after_it_not_inside_the_pool():
+    # RQ's job timeout raises from SIGALRM's handler; inside the pool's wait
+    # that once hung a work horse, so the handler runs once the search is done.
+    class Timeout(Exception):
+        pass
+
+    def on_alarm(signum, frame):
+        raise Timeout
+
+    previous = signal.signal(signal.SIGALRM, on_alarm)
+    try:
+        pts = torch.rand(2, 200_000, 3)
+        signal.setitimer(signal.ITIMER_REAL, 0.01)
+        with pytest.raises(Timeout):
+            knn(pts, pts, 8)
+        assert signal.getsignal(signal.SIGALRM) is on_alarm  # the job's handler is back
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)
+    assert knn(torch.rand(2, 50, 3), torch.rand(2, 50, 3), 4).shape == (2, 50, 4)  # the pool still serves
