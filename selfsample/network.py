@@ -145,9 +145,10 @@ class SetAbstraction(nn.Module):
         # than their difference, which bf16's 8 bits would not resolve.
         with torch.autocast(xyz.device.type, enabled=False):
             per_point = self.rel_proj(xyz / scale)  # (B, N, C)
-            # Negated here, per centre, so that backward only sums the
-            # broadcast (subtracting it would negate a per-pair gradient).
-            minus_centre = self.rel_proj(centres / -scale)  # (B, M, C)
+        # The centres are the first m points, so their term is per_point's
+        # first rows; negated here, per centre, so that backward only sums
+        # the broadcast (subtracting it would negate a per-pair gradient).
+        minus_centre = per_point[:, :m].neg()  # (B, M, C)
         h = gather(self.point_proj(feat) + per_point, idx) + minus_centre.unsqueeze(2)
         c = h.shape[-1]
         h = self.first_norm(h.reshape(-1, c)).reshape(h.shape)

@@ -139,7 +139,7 @@ class Prepared:
             return train
         share = train.source_positives / train.subset_size
         labels = self.labels if self.balanced else None
-        return SubsetSampler(labels, m, share, share, rng, n_points=len(self.unit), target_size=0)
+        return SubsetSampler(labels, m, 0.0, share, rng, n_points=len(self.unit), target_size=0)
 
 
 def inliers_and_labels(unit: np.ndarray, p: JobParams) -> tuple[np.ndarray, np.ndarray]:

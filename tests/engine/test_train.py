@@ -119,12 +119,14 @@ def test_asking_for_cuda_without_one_is_a_clear_error():
     assert pick_device("auto").type == "cpu"
 
 
+# A run that cannot improve (a vanishing learning rate), on small and cheap subsets.
+STALLED = dict(subset_size=64, lr=1e-12, patience=2, eval_interval=5, min_iterations=40, max_iterations=2000)
+
+
 def test_the_novelty_criterion_ends_a_run_that_has_stopped_improving():
     """With a vanishing learning rate nothing changes: the run must end as
     converged soon after min_iterations, long before max_iterations."""
-    out = make(
-        config(subset_size=64, lr=1e-12, patience=2, eval_interval=5, min_iterations=40, max_iterations=2000)
-    ).run()
+    out = make(config(**STALLED)).run()
     assert out.stop_reason is StopReason.converged
     assert 40 <= out.iterations < 400  # long before max_iterations
     assert out.history[-1]["iteration"] == out.iterations
@@ -133,17 +135,7 @@ def test_the_novelty_criterion_ends_a_run_that_has_stopped_improving():
 @pytest.mark.parametrize("schedule, scale", [("constant", 0.3**2), ("cosine", 1.0)])
 def test_the_criterions_plateaus_cut_the_rate_only_under_the_constant_schedule(schedule, scale):
     """The cosine schedule decays the rate itself; the plateaus still lead to the stop."""
-    trainer = make(
-        config(
-            subset_size=64,
-            lr=1e-12,
-            patience=2,
-            eval_interval=5,
-            min_iterations=40,
-            max_iterations=2000,
-            lr_schedule=schedule,
-        )
-    )
+    trainer = make(config(**STALLED, lr_schedule=schedule))
     out = trainer.run()
     assert out.stop_reason is StopReason.converged
     assert trainer.criterion.drops_done == 2
