@@ -290,16 +290,22 @@ def default_subset_size(n_points: int, cap: int = 2048) -> int:
     return int(min(size, cap, n_points // 2))
 
 
-def default_target_size(n_points: int, subset_size: int, n_positives: int, p_target: float | None) -> int:
+def default_target_size(
+    n_points: int, subset_size: int, n_positives: int, p_target: float | None, p_source: float = 0.0
+) -> int:
     """Targets only feed a kd-tree, not the network, so they can be larger
     than sources at little cost; a denser target gives a much less noisy
     Chamfer gradient. The size is capped so the target keeps its share of
-    positives (p_T) and leaves the source its points, and at 4x the source,
-    past which the kd-tree queries start to cost more than they give.
+    positives (p_T) *and* leaves the source its share (p_S) and its points,
+    and at 4x the source, past which the kd-tree queries start to cost more
+    than they give. Without the source's share in the cap, a scan of 8-17k
+    points in sharp or sparse mode trained on sources with no positives at
+    all: the target took every one (the sampler serves the target first).
     """
     size = min(n_points - subset_size, 4 * subset_size)
     if p_target is not None and 0 < p_target and n_positives > 0:
-        size = min(size, int(n_positives / p_target))
+        left = n_positives - round(p_source * subset_size)
+        size = min(size, int(max(left, 0) / p_target))
     return max(subset_size, size)
 
 

@@ -191,7 +191,7 @@ def resolve_target_size(params: JobParams, n_points: int, subset_size: int, n_po
     if params.target_size is not None:
         return max(subset_size, min(params.target_size, n_points - subset_size))
     p_target = params.p_target if n_positives is not None else None
-    return default_target_size(n_points, subset_size, n_positives or 0, p_target)
+    return default_target_size(n_points, subset_size, n_positives or 0, p_target, params.p_source or 0.0)
 
 
 def train_config(

@@ -26,7 +26,10 @@ where a target drawn first would have taken the positives it needs.
 
 When a class runs short -- fewer positives than T asks for, or too few
 left for S after T took its share -- the subset is topped up from the other
-class, so subsets always have exactly ``m`` points. Without labels (or with
+class, so subsets always have exactly ``m`` points. T is served first, so
+a T too large for the positives leaves S none; the default target size
+(:func:`selfsample.params.default_target_size`) is capped so that both
+shares are met. Without labels (or with
 no positives at all, as the denoise mode gives) the two subsets are plain
 uniform random disjoint subsets.
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 import pytest
 from pydantic import ValidationError
 
-from selfsample.params import JobParams
+from selfsample.params import JobParams, default_target_size
 
 
 def test_unknown_post_filter_is_a_validation_error():
@@ -85,3 +85,21 @@ def test_the_one_a_client_asks_for_turns_the_modes_default_for_the_other_off():
     sharp = JobParams(mode="sharp", even_density=True).resolved()
     assert (sharp.even_density, sharp.edge_weight) == (True, 1.0)
     assert JobParams(mode="sparse").resolved().even_density is True
+
+
+def test_the_default_target_leaves_the_source_its_share_of_positives():
+    # 10,000 points, 4,665 labelled sharp (the benchmark's fandisk at that
+    # size), p_T 0.6, p_S 0.2, 2,048-point sources: the source's 410
+    # positives stay out of the target, which shrinks to keep its 60%.
+    size = default_target_size(10_000, 2048, 4665, 0.6, 0.2)
+    assert size == int((4665 - 410) / 0.6)
+    assert 0.6 * size + 410 <= 4665
+
+
+def test_with_positives_to_spare_the_default_target_is_four_sources_or_what_the_source_leaves():
+    assert default_target_size(40_000, 2048, 20_000, 0.6, 0.2) == 4 * 2048
+    assert default_target_size(9000, 2048, 8000, 0.6, 0.2) == 9000 - 2048
+
+
+def test_the_default_target_is_never_smaller_than_the_source():
+    assert default_target_size(10_000, 2048, 300, 0.6, 0.2) == 2048

@@ -5,6 +5,7 @@ and never more than half the input."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from selfsample.io import PointCloud
 from selfsample.params import JobParams
@@ -41,9 +42,9 @@ def test_synthesis_subsets_never_exceed_half_the_input():
 
 
 def test_synthesis_subsets_of_half_the_input_keep_trainings_share_of_positives():
-    # Subsets a quarter of a noisy cube whose labels mark many points: the
-    # training target takes nearly every positive, so training sources hold
-    # almost none, and synthesis sources (twice as large) must hold as few.
+    # Subsets a quarter of a noisy cube whose labels mark many points;
+    # synthesis sources (twice as large, half the cube) must hold training
+    # sources' share of positives, which a target drawn with them would take.
     cloud = PointCloud(cube_surface(4000, noise=0.02, seed=7), None)
     prep = prepare(cloud, JobParams(mode="sharp", device="cpu", subset_size=1024, p_target=0.85))
     train = prep.sampler(np.random.default_rng(0))
@@ -53,3 +54,14 @@ def test_synthesis_subsets_of_half_the_input_keep_trainings_share_of_positives()
     assert len(np.unique(source)) == synth.subset_size and target.size == 0
     share = train.source_positives / train.subset_size
     assert abs(prep.labels[source].mean() - share) < 2 / synth.subset_size
+
+
+def test_training_sources_get_their_share_of_positives_on_a_heavily_labelled_small_cloud():
+    # 4,000 noisy cube points, 1,767 labelled sharp; with the target sized
+    # by p_T alone it took every positive and sources drew 1 in 1,024.
+    cloud = PointCloud(cube_surface(4000, noise=0.02, seed=7), None)
+    prep = prepare(cloud, JobParams(mode="sharp", device="cpu", subset_size=1024, p_target=0.85, p_source=0.2))
+    train = prep.sampler(np.random.default_rng(0))
+    source, target = train.sample()
+    assert prep.labels[source].sum() == round(0.2 * 1024)
+    assert prep.labels[target].mean() == pytest.approx(0.85, abs=1 / train.target_size)
