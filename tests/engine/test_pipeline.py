@@ -17,7 +17,7 @@ from tests.support.shapes import cube_distance, cube_surface, near_edge_share
 
 NOISE = 0.02
 # Enough to pass with a margin (at 120 on fp32 with SUBSET: mean distance 0.60x the input's
-# in denoise mode, 2.7x the input's near-edge share in sharp mode, against the 0.9x and 1.3x
+# in denoise mode, 2.8x the input's near-edge share in sharp mode, against the 0.9x and 1.3x
 # asked).
 TRAIN_ITERATIONS = 120
 # A quarter of the cube (the default would be half): iterations cost half as much, and sharp
