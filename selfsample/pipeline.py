@@ -129,9 +129,10 @@ class Prepared:
         take positives the source needs once subsets near half the input,
         and a source with another share of positives than training's is
         input G never saw (a 4,000-point noisy cube with 1,024-point
-        subsets: training sources held 0.1% positives, 2,000-point
-        synthesis sources with a target 88%, and the output lay 0.10 off
-        the surface instead of 0.009)."""
+        subsets, measured while the default target still took the
+        sources' positives: training sources held 0.1% positives,
+        2,000-point synthesis sources with a target 88%, and the output
+        lay 0.10 off the surface instead of 0.009)."""
         train = self.sampler(rng)
         factor = self.params.synthesis_factor or 1.0  # resolved params always carry it
         m = min(max(1, round(self.subset_size * factor)), len(self.unit) // 2)

@@ -29,9 +29,9 @@ left for S after T took its share -- the subset is topped up from the other
 class, so subsets always have exactly ``m`` points. T is served first, so
 a T too large for the positives leaves S none; the default target size
 (:func:`selfsample.params.default_target_size`) is capped so that both
-shares are met. Without labels (or with
-no positives at all, as the denoise mode gives) the two subsets are plain
-uniform random disjoint subsets.
+shares are met. Without labels (or with no positives at all, as the
+denoise mode gives) the two subsets are plain uniform random disjoint
+subsets.
 
 Every draw comes from the caller's ``numpy.random.Generator``, so a seeded
 generator (and its saved state in a checkpoint) reproduces the sequence.

@@ -18,6 +18,12 @@ def _prepared(n: int, **params):
     return prepare(cloud, JobParams(mode="sharp", device="cpu", **params))
 
 
+def _heavily_labelled_cube():
+    """4,000 noisy cube points, 1,767 labelled sharp, 1,024-point subsets, p_T 0.85."""
+    cloud = PointCloud(cube_surface(4000, noise=0.02, seed=7), None)
+    return prepare(cloud, JobParams(mode="sharp", device="cpu", subset_size=1024, p_target=0.85, p_source=0.2))
+
+
 def test_factor_one_draws_exactly_like_training():
     prep = _prepared(4000, synthesis_factor=1)
     a = prep.synthesis_sampler(np.random.default_rng(0)).sample()[0]
@@ -45,8 +51,7 @@ def test_synthesis_subsets_of_half_the_input_keep_trainings_share_of_positives()
     # Subsets a quarter of a noisy cube whose labels mark many points;
     # synthesis sources (twice as large, half the cube) must hold training
     # sources' share of positives, which a target drawn with them would take.
-    cloud = PointCloud(cube_surface(4000, noise=0.02, seed=7), None)
-    prep = prepare(cloud, JobParams(mode="sharp", device="cpu", subset_size=1024, p_target=0.85))
+    prep = _heavily_labelled_cube()
     train = prep.sampler(np.random.default_rng(0))
     synth = prep.synthesis_sampler(np.random.default_rng(0))
     assert synth.subset_size == len(prep.unit) // 2
@@ -57,10 +62,8 @@ def test_synthesis_subsets_of_half_the_input_keep_trainings_share_of_positives()
 
 
 def test_training_sources_get_their_share_of_positives_on_a_heavily_labelled_small_cloud():
-    # 4,000 noisy cube points, 1,767 labelled sharp; with the target sized
-    # by p_T alone it took every positive and sources drew 1 in 1,024.
-    cloud = PointCloud(cube_surface(4000, noise=0.02, seed=7), None)
-    prep = prepare(cloud, JobParams(mode="sharp", device="cpu", subset_size=1024, p_target=0.85, p_source=0.2))
+    # With the target sized by p_T alone it took every positive and sources drew 1 in 1,024.
+    prep = _heavily_labelled_cube()
     train = prep.sampler(np.random.default_rng(0))
     source, target = train.sample()
     assert prep.labels[source].sum() == round(0.2 * 1024)
