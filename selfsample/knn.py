@@ -90,12 +90,14 @@ def _knn_kdtree(query: torch.Tensor, ref: torch.Tensor, k: int) -> torch.Tensor:
 def _alarm_deferred() -> Iterator[None]:
     """SIGALRM's handler runs after the block, not inside it.
 
-    RQ's job timeout raises its exception from that handler. Raised inside
-    the pool's wait it once left a work horse hanging instead of failing
-    the job (a CI run: the horse was killed a minute later); deferred, it
-    is raised here, once the searches are done, as it was before the pool.
-    Handlers can only be swapped from the main thread; elsewhere (and for
-    a handler not set from Python) the block runs as it is.
+    RQ's job timeout raises its exception from that handler; deferred, it
+    is raised here, once the searches are done, as it was before the pool,
+    rather than while the pool's threads still write the result. (Added
+    for a CI run whose work horse trained past its timeout; the cause
+    proved to be elsewhere: a checkpoint upload's error handler swallowed
+    the timeout, see worker/progress.py.) Handlers can only be swapped
+    from the main thread; elsewhere (and for a handler not set from
+    Python) the block runs as it is.
     """
     previous = signal.getsignal(signal.SIGALRM)
     if threading.current_thread() is not threading.main_thread() or previous is None:

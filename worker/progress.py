@@ -18,6 +18,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from redis.exceptions import RedisError
+from rq.timeouts import BaseTimeoutException
 
 from selfsample.events import ProgressEvent, Stage, training_progress
 from worker.records import ACTIVE_STATES, JobRecords, JobState
@@ -124,6 +125,12 @@ class JobReporter:
             self.storage.put_file(self.checkpoint_key, self.checkpoint_path)
         except FileNotFoundError:
             return False  # the engine replaced it between stat and open; next event retries
+        except BaseTimeoutException:
+            # RQ's job timeout, raised from its SIGALRM handler wherever the
+            # alarm lands; swallowed here (uploads run every few iterations)
+            # the job trained on until RQ killed the work horse, and its
+            # record blamed a crash instead of the time limit.
+            raise
         except Exception:  # a slow or failing store must not kill the training run
             log.exception("job %s: checkpoint upload failed; will retry", self.job_id)
             return False

@@ -81,8 +81,8 @@ def test_a_forked_child_searches_a_batch_after_its_parent_did():
 
 
 def test_an_alarm_during_a_batched_search_is_raised_after_it_not_inside_the_pool():
-    # RQ's job timeout raises from SIGALRM's handler; inside the pool's wait
-    # that once hung a work horse, so the handler runs once the search is done.
+    # RQ's job timeout raises from SIGALRM's handler; the handler runs once
+    # the search is done, not while the pool's threads still write its result.
     class Timeout(Exception):
         pass
 

@@ -6,9 +6,11 @@ so the throttling is checked exactly rather than with sleeps.
 
 from __future__ import annotations
 
+import time
 import uuid
 
 import pytest
+from rq.timeouts import JobTimeoutException, UnixSignalDeathPenalty
 
 from selfsample.events import ProgressEvent, Stage, StopReason, training_progress
 from tests.support.settings import fast_settings
@@ -133,3 +135,23 @@ def test_an_event_without_a_share_gets_one_by_the_same_rule():
     event = ProgressEvent(stage=Stage.training, iteration=14, max_iterations=20000, elapsed=230.0, time_budget=300.0)
     assert progress_dict(event)["fraction"] == pytest.approx(230 / 300)
     assert progress_dict(ProgressEvent(stage=Stage.preparing))["fraction"] == 0.0
+
+
+class SlowStorage(LocalStorage):
+    """A store whose uploads take longer than the job may run."""
+
+    def put_file(self, key, src_path) -> None:
+        time.sleep(5)
+        super().put_file(key, src_path)
+
+
+def test_the_job_timeout_raised_during_a_checkpoint_upload_ends_the_job(setup, tmp_path):
+    # A failing upload is logged and retried, but RQ's timeout (raised from
+    # its alarm handler, here in the middle of the upload) must get through.
+    reporter, *_, ckpt = setup
+    ckpt.write_bytes(b"weights")
+    reporter.storage = SlowStorage(tmp_path / "slow")
+    started = time.monotonic()
+    with pytest.raises(JobTimeoutException), UnixSignalDeathPenalty(1, JobTimeoutException, job_id="t"):
+        reporter.sync_checkpoint(force=True)
+    assert time.monotonic() - started < 4
