@@ -24,7 +24,26 @@ For each point to project, its ``k`` nearest points of the cloud:
    the line anyway when it lies within ``LINE_SHARE`` of the neighbourhood's
    radius from it (that is what puts points on the edge itself);
 4. a move longer than half the neighbourhood's radius is refused: the
-   two-plane model does not hold there (a corner, a thin part).
+   two-plane model does not hold there (a corner, a thin part);
+5. given the scan, so is a move where one smooth surface explains the
+   scan's neighbourhood about as well as the two planes: the neighbours' RMS
+   distance to the nearer plane must be below ``QUADRIC_RATIO`` times their
+   RMS distance to a quadric height field fitted over their PCA plane, both
+   with the scan's noise width taken out (:func:`noise_width`). A bore's wall, a
+   fillet or a freeform face turns its normals by more than the split
+   angle across a neighbourhood, but a quadric follows it within the noise,
+   while across a crease (a V) it cannot; projecting such a face onto two
+   planes and their line would cut a false crease into it.
+
+G rounds the creases it makes, so in its output a crease and a fillet of
+1-2% of the diagonal look alike; the scan does not round them, so this test
+is made on the scan (``reference``): a point moves only if the scan's
+neighbourhood at its nearest scan point passes it. Measured on noisy wedges
+(20k points per unit area, k = 96), the ratio's median at noise 0.25% /
+0.5% of the diagonal is 0.33 / 0.63 on a sharp crease, 0.41 / 0.69,
+0.67 / 0.80 and 1.06 / 1.12 on fillets of radius 1, 2 and 4%, and
+1.21 / 1.07 on a bore of radius 5%: a fillet of 1-2% is as sharp as the
+noise lets anyone tell.
 
 Points that could not be placed (mostly: too few neighbours with a clean
 normal on one side) get up to ``ROUNDS`` - 1 more tries, each fitted on the
@@ -63,17 +82,27 @@ ITERATIONS = 4
 #: Rounds of projection: a round fits again around the points the last one could
 #: not place, whose neighbourhoods now hold the projected points' clean normals.
 ROUNDS = 3
+#: Two planes must fit the neighbourhood this much better (RMS) than one quadric (None: no test).
+QUADRIC_RATIO: float | None = 0.75
+#: Points whose neighbourhoods give the cloud's noise width (a deterministic subsample).
+NOISE_SAMPLES = 20_000
 #: Queries per chunk: (CHUNK, K, 3) float64 gathers stay near 5 MB.
 CHUNK = 2048
 
 
 def project_to_creases(
-    points: np.ndarray, which: np.ndarray, k: int | None = None, normal_k: int | None = None
+    points: np.ndarray,
+    which: np.ndarray,
+    k: int | None = None,
+    normal_k: int | None = None,
+    reference: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """(N, 3) points and (N,) bool ``which`` -> (N, 3) points, and (N,) bool: moved.
 
     Only the points ``which`` selects move; every point supports the fits.
-    ``k`` and ``normal_k`` default to :data:`K` and :data:`NORMAL_K`.
+    ``k`` and ``normal_k`` default to :data:`K` and :data:`NORMAL_K`. With
+    the scan as ``reference``, only points whose nearest scan point sits on
+    a crease of the scan move.
     """
     points = np.asarray(points, dtype=np.float64)
     out, moved = points.copy(), np.zeros(len(points), dtype=bool)
@@ -81,6 +110,8 @@ def project_to_creases(
     normal_k = NORMAL_K if normal_k is None else normal_k
     if k < 2 * MIN_SIDE or not np.any(which):
         return out, moved
+    if reference is not None and len(reference) >= 2 * MIN_SIDE:
+        which = np.asarray(which, dtype=bool) & scan_has_crease(reference, points, k, normal_k)
     for _ in range(ROUNDS):
         queries = np.flatnonzero(np.asarray(which, dtype=bool) & ~moved)
         if len(queries) == 0:
@@ -88,6 +119,35 @@ def project_to_creases(
         done = _one_round(out, queries, k, normal_k)
         moved[done] = True
     return out, moved
+
+
+def scan_has_crease(scan: np.ndarray, points: np.ndarray, k: int = K, normal_k: int = NORMAL_K) -> np.ndarray:
+    """(N,) bool: the scan's neighbourhood at each point's nearest scan point is two planes."""
+    scan = np.asarray(scan, dtype=np.float64)
+    k = min(k, len(scan))
+    tree = cKDTree(scan)
+    nearest = tree.query(points, k=1, workers=-1)[1]
+    asked, back = np.unique(nearest, return_inverse=True)
+    normals = estimate_normals(scan, min(normal_k, len(scan)))
+    noise = noise_width(scan, normal_k)
+    ok = np.zeros(len(asked), dtype=bool)
+    for start in range(0, len(asked), CHUNK):
+        q = asked[start : start + CHUNK]
+        dist, idx = tree.query(scan[q], k=k, workers=-1)
+        ok[start : start + CHUNK] = _project(scan[q], scan[idx], normals[idx], dist[:, -1], noise)[1]
+    return ok[back]
+
+
+def noise_width(points: np.ndarray, k: int = NORMAL_K) -> float:
+    """The cloud's noise: the median RMS distance of its points to the PCA plane of
+    their ``k`` nearest points (mostly set by the flat faces; a little under the
+    true noise: 0.0021 and 0.0037 for Gaussian noise of 0.0025 and 0.005)."""
+    sample = points[:: max(1, len(points) // NOISE_SAMPLES)]
+    k = min(k, len(points))
+    nb = points[cKDTree(points).query(sample, k=k, workers=-1)[1]]
+    nb = nb - nb.mean(axis=1, keepdims=True)
+    smallest = np.linalg.eigvalsh(nb.transpose(0, 2, 1) @ nb)[:, 0]
+    return float(np.median(np.sqrt(np.maximum(smallest, 0.0) / k)))
 
 
 def _one_round(points: np.ndarray, queries: np.ndarray, k: int, normal_k: int) -> np.ndarray:
@@ -107,10 +167,12 @@ def _one_round(points: np.ndarray, queries: np.ndarray, k: int, normal_k: int) -
 
 
 def _project(
-    p: np.ndarray, nb: np.ndarray, nb_normals: np.ndarray, radius: np.ndarray
+    p: np.ndarray, nb: np.ndarray, nb_normals: np.ndarray, radius: np.ndarray, noise: float | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
     """(Q, 3) points, (Q, K, 3) neighbours and their normals, (Q,) radii ->
-    (Q, 3) projections and (Q,) bool: where the two-plane model holds."""
+    (Q, 3) projections and (Q,) bool: where the two-plane model holds (and,
+    given the cloud's ``noise`` width, explains the neighbourhood better than
+    one quadric)."""
     dir_a, dir_b = _two_directions(nb_normals)
     strict = np.cos(np.radians(STRICT_DEG))
     side_a = np.abs(np.einsum("qki,qi->qk", nb_normals, dir_a)) >= strict
@@ -121,7 +183,33 @@ def _project(
     ob, nb_ = _plane(nb, side_b)
     new = _onto_faces(p, oa, na, ob, nb_, LINE_SHARE * radius)
     ok &= np.linalg.norm(new - p, axis=1) <= 0.5 * radius
+    if noise is not None and QUADRIC_RATIO is not None:
+        # Both fits carry the noise; what tells the models apart is the rest.
+        planes = np.maximum(_two_plane_rms(nb, oa, na, ob, nb_) ** 2 - noise**2, 0.0)
+        quadric = np.maximum(_quadric_rms(nb) ** 2 - noise**2, 1e-24)
+        ok &= np.sqrt(planes / quadric) <= QUADRIC_RATIO
     return new, ok
+
+
+def _two_plane_rms(nb: np.ndarray, oa: np.ndarray, na: np.ndarray, ob: np.ndarray, nb_: np.ndarray) -> np.ndarray:
+    """(Q,) RMS distance of each row's neighbours to the nearer of its two planes."""
+    da = np.einsum("qki,qi->qk", nb - oa[:, None], na)
+    db = np.einsum("qki,qi->qk", nb - ob[:, None], nb_)
+    return np.sqrt(np.minimum(da**2, db**2).mean(axis=1))
+
+
+def _quadric_rms(nb: np.ndarray) -> np.ndarray:
+    """(Q,) RMS residual of each row's neighbours to the least-squares quadric
+    height field h = q(u, v) over their PCA plane (u, v, h the PCA frame)."""
+    centred = nb - nb.mean(axis=1, keepdims=True)
+    frame = np.linalg.eigh(centred.transpose(0, 2, 1) @ centred)[1]  # columns: h, v, u
+    local = centred @ frame
+    h, v, u = local[..., 0], local[..., 1], local[..., 2]
+    design = np.stack([u * u, u * v, v * v, u, v, np.ones_like(u)], axis=2)  # (Q, K, 6)
+    gram = design.transpose(0, 2, 1) @ design + 1e-12 * np.eye(6)
+    coef = np.linalg.solve(gram, (design.transpose(0, 2, 1) @ h[..., None]))
+    resid = h - (design @ coef)[..., 0]
+    return np.sqrt((resid**2).mean(axis=1))
 
 
 def _two_directions(normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

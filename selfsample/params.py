@@ -18,8 +18,8 @@ Where the defaults come from (see ``../shared/reference/NOTES.md``):
 Learning rates, subset sizes and batch sizes are scaled for the CPU-first
 network in :mod:`selfsample.network` and were tuned with the benchmarks in
 ``benchmarks/`` (see the README's figures), not copied from the demos. The
-post-processing defaults (outlier removal, the bilateral post-filter in
-denoise mode only, density evening in sparse mode, the plane Chamfer loss in
+post-processing defaults (outlier removal, the crease post-filter in sharp
+and denoise modes, density evening in sparse mode, the plane Chamfer loss in
 the noisy modes and plain distances in sparse mode, sharp mode's doubled
 synthesis subsets, the cosine schedule) were chosen on the learning curves of
 ``benchmarks/quality/curve.py`` (``benchmarks/quality/CURVES.md``).
@@ -87,14 +87,18 @@ MODE_DEFAULTS: dict[Mode, ModeDefaults] = {
     Mode.sparse: ModeDefaults(k=10, p_target=0.9, p_source=0.1, lr=1e-3, batch_size=2, even_density=True),
     # p_target/p_source are unused by the random sampler but kept concrete so
     # a resolved model never carries None.
+    # Denoise mode filters like sharp mode: one bilateral pass over everything
+    # but the scan's creases, which are projected back onto their faces (on the
+    # machined flange at noise 0.25%: edge F 0.55 -> 0.93, the input's 0.82;
+    # surface distance 0.00078 -> 0.00075, the best smoother's 0.00089).
     Mode.denoise: ModeDefaults(
         k=40,
         p_target=0.5,
         p_source=0.5,
         lr=2e-3,
         batch_size=2,
-        post_filter="bilateral",
-        post_filter_passes=2,
+        post_filter="crease",
+        post_filter_passes=1,
         chamfer="plane",
     ),
 }
@@ -134,6 +138,16 @@ class JobParams(BaseModel):
         ge=64,
         le=800_000,
         description="points per target subset; default: as many as the balance allows, up to 4x subset_size",
+    )
+    patch_size: int | None = Field(
+        None,
+        ge=0,
+        le=20_000_000,
+        description=(
+            "points per local patch (a random seed point and its nearest points) that training and synthesis "
+            "draw subsets from, so they keep the scan's own resolution; 0: subsets of the whole scan; "
+            "default: 2 x (subset_size + target_size), so scans up to about 20k points on CPU use the whole scan"
+        ),
     )
     p_target: float | None = Field(None, ge=0.0, le=1.0, description="share of positive points in each target subset")
     p_source: float | None = Field(None, ge=0.0, le=1.0, description="share of positive points in each source subset")
@@ -307,6 +321,17 @@ def default_target_size(
         left = n_positives - round(p_source * subset_size)
         size = min(size, int(max(left, 0) / p_target))
     return max(subset_size, size)
+
+
+#: A default patch holds this many times the points of one source and target.
+PATCH_FACTOR = 2.0
+
+
+def default_patch_size(subset_size: int, target_size: int) -> int:
+    """Patch size from the draw's sizes, so the source is as dense, relative
+    to the scan, on a 20k-point part as on a 5M-point scan (see
+    :mod:`selfsample.patches`)."""
+    return int(PATCH_FACTOR * (subset_size + target_size))
 
 
 def default_output_points(n_points: int) -> int:

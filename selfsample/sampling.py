@@ -41,7 +41,28 @@ sampling starts at index 0, which must not always be a positive.
 
 from __future__ import annotations
 
+from typing import Protocol
+
 import numpy as np
+
+
+class Sampler(Protocol):
+    """What training and synthesis need of a sampler: :class:`SubsetSampler`
+    (subsets of the whole cloud) or :class:`selfsample.patches.PatchSampler`
+    (subsets of local patches)."""
+
+    rng: np.random.Generator
+    subset_size: int
+    target_size: int
+    target_positives: int
+    source_positives: int
+
+    @property
+    def balanced(self) -> bool: ...
+
+    def sample_batch(self, batch: int) -> tuple[np.ndarray, np.ndarray]: ...
+
+    def synthesis_batch(self, batch: int) -> tuple[np.ndarray, np.ndarray]: ...
 
 
 class SubsetSampler:
@@ -123,6 +144,13 @@ class SubsetSampler:
         """(source, target) of shapes (batch, m) and (batch, t): independent pairs."""
         pairs = [self.sample() for _ in range(batch)]
         return np.stack([s for s, _ in pairs]), np.stack([t for _, t in pairs])
+
+    def synthesis_batch(self, batch: int) -> tuple[np.ndarray, np.ndarray]:
+        """(batch, m) source indices and a (batch, m) mask of the predictions
+        to keep: all of them (:class:`selfsample.patches.PatchSampler` keeps
+        only its patches' cores)."""
+        sources = self.sample_batch(batch)[0]
+        return sources, np.ones(sources.shape, dtype=bool)
 
     def _shuffled(self, indices: np.ndarray) -> np.ndarray:
         return indices[self.rng.permutation(indices.size)].astype(np.int64, copy=False)

@@ -21,7 +21,7 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
-from selfsample.sampling import SubsetSampler
+from selfsample.sampling import Sampler
 
 
 @torch.no_grad()
@@ -29,7 +29,7 @@ def synthesise(
     model: torch.nn.Module,
     points: np.ndarray,
     n_out: int,
-    sources: SubsetSampler,
+    sources: Sampler,
     device: torch.device,
     batch: int = 4,
     autocast: bool = False,
@@ -38,8 +38,9 @@ def synthesise(
     """(N, 3) unit-frame input -> (n_out, 3) float32 synthesised points.
 
     ``sources`` is a sampler built like the training one (its RNG drives
-    the draw). Exactly ``n_out`` points come back: the last batch is
-    trimmed at random so no region is favoured. ``on_chunk(done, total)``
+    the draw; a :class:`selfsample.patches.PatchSampler` keeps only the
+    predictions in its patches' cores). Exactly ``n_out`` points come back:
+    the last batch is trimmed at random so no region is favoured. ``on_chunk(done, total)``
     reports progress.
     """
     if n_out < 1:
@@ -51,11 +52,11 @@ def synthesise(
     done = 0
     while done < n_out:
         b = min(batch, -(-(n_out - done) // m))
-        idx = sources.sample_batch(b)[0]
+        idx, keep = sources.synthesis_batch(b)
         src = src_all[torch.from_numpy(idx).to(device)]
         with torch.autocast(device.type, dtype=torch.bfloat16, enabled=autocast):
             offsets = model(src)
-        pred = (src + offsets.float()).reshape(-1, 3).cpu().numpy()
+        pred = (src + offsets.float()).reshape(-1, 3).cpu().numpy()[keep.reshape(-1)]
         take = min(pred.shape[0], n_out - done)
         if take < pred.shape[0]:
             pred = pred[sources.rng.choice(pred.shape[0], size=take, replace=False)]

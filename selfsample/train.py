@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 import os
+import pickle
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -33,7 +34,8 @@ from selfsample.chamfer import chamfer, plane_chamfer
 from selfsample.events import ProgressCallback, ProgressEvent, Stage, StopReason, StopRequest, training_progress
 from selfsample.network import Generator, NetworkSpec
 from selfsample.novelty import Evaluation, NoveltyCriterion, Verdict
-from selfsample.sampling import SubsetSampler
+from selfsample.patches import make_sampler
+from selfsample.sampling import Sampler
 
 CHECKPOINT_VERSION = 2  # 2: feature propagation's first layer split in two (network.py)
 
@@ -52,6 +54,7 @@ class TrainConfig:
     p_source: float
     seed: int
     target_size: int | None = None  # None: the same as subset_size
+    patch_size: int = 0  # points per local patch (selfsample.patches); 0: subsets of the whole cloud
     loss: str = "squared"  # or "plain", "plane": see selfsample.chamfer
     lr_schedule: str = "cosine"  # or "constant"; see lr_factor_at()
     lr_floor: float = 0.02  # the cosine ends at this share of lr
@@ -78,6 +81,22 @@ class StaleCheckpoint(ValueError):
     """A checkpoint of another CHECKPOINT_VERSION: its weights do not fit
     this network. A job caught by a deploy trains again from the start;
     a checkpoint of another input is still refused (a wrong path)."""
+
+
+class UnsafeCheckpoint(ValueError):
+    """A checkpoint holding more than tensors and plain Python values: refused unread.
+
+    A checkpoint comes back from the object store, so whoever can write there
+    must not be able to run code on the workers through it. Checkpoints are
+    loaded with ``torch.load(weights_only=True)``, whose unpickler builds only
+    tensors, containers and numbers and refuses any other class or function
+    before calling it; what it refuses lands here, as the job's error."""
+
+    def __init__(self) -> None:
+        super().__init__(
+            "the job's stored checkpoint was refused: it holds objects other than tensors and "
+            "plain values (loading it could run code), so it was not loaded; delete the job and submit it again"
+        )
 
 
 def pick_device(name: str) -> torch.device:
@@ -150,16 +169,8 @@ class Trainer:
         self.points = torch.from_numpy(self.points_np).to(device)
         self.rng = np.random.default_rng(config.seed)
         torch.manual_seed(config.seed)
-        n = self.points_np.shape[0]
-        self.sampler = SubsetSampler(
-            labels,
-            config.subset_size,
-            config.p_target,
-            config.p_source,
-            self.rng,
-            n_points=n,
-            target_size=config.target_size,
-        )
+        self.tree = cKDTree(self.points_np)
+        self.sampler = self._sampler(labels, self.rng)
         self.model = Generator(config.spec).to(device)
         self.ema = AveragedModel(self.model, multi_avg_fn=warmup_ema(config.ema_decay), use_buffers=True)
         # One fused kernel for all parameters (CPU and CUDA) instead of a
@@ -169,19 +180,10 @@ class Trainer:
         self.use_autocast = device.type == "cuda" if config.autocast is None else config.autocast
         # Probes come from their own RNG so they do not depend on how far
         # training got; the training RNG stays untouched by evaluation.
-        probe_sampler = SubsetSampler(
-            labels,
-            config.subset_size,
-            config.p_target,
-            config.p_source,
-            np.random.default_rng(config.seed + 1),
-            n_points=n,
-            target_size=config.target_size,
-        )
+        probe_sampler = self._sampler(labels, np.random.default_rng(config.seed + 1))
         src, tgt = probe_sampler.sample_batch(config.probes)
         self.probe_src = self.points[torch.from_numpy(src).to(device)]
         self.probe_tgt = self.points[torch.from_numpy(tgt).to(device)]
-        self.tree = cKDTree(self.points_np)
         self.spacing = mean_spacing(self.points_np)
         self.prev_probe_out: torch.Tensor | None = None
         self.iteration = 0
@@ -191,6 +193,20 @@ class Trainer:
         self.criterion_said_stop = False
         self.lr_scale = 1.0  # the novelty criterion's cuts, multiplied
         self.fraction = 0.0  # share of the budget (time or iterations) used
+
+    def _sampler(self, labels: np.ndarray | None, rng: np.random.Generator) -> Sampler:
+        cfg = self.cfg
+        return make_sampler(
+            self.points_np,
+            labels,
+            cfg.subset_size,
+            cfg.p_target,
+            cfg.p_source,
+            rng,
+            patch_size=cfg.patch_size,
+            target_size=cfg.target_size,
+            tree=self.tree,
+        )
 
     def loss(self, pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
         if self.cfg.loss == "plane":
@@ -342,6 +358,7 @@ class Trainer:
             "n_points": int(self.points_np.shape[0]),
             "subset_size": self.cfg.subset_size,
             "target_size": self.cfg.target_size,
+            "patch_size": self.cfg.patch_size,
             "seed": self.cfg.seed,
         }
 
@@ -366,7 +383,12 @@ class Trainer:
         os.replace(tmp, path)
 
     def load_checkpoint(self, path: Path) -> None:
-        state = torch.load(path, map_location=self.device, weights_only=False)
+        try:
+            # Everything saved is tensors, dicts, lists, numbers and strings (the numpy RNG's
+            # state is a dict of ints), so no allow-list is needed.
+            state = torch.load(path, map_location=self.device, weights_only=True)
+        except pickle.UnpicklingError:
+            raise UnsafeCheckpoint() from None
         theirs = state.get("fingerprint") or {}
         if theirs.get("version") != CHECKPOINT_VERSION:
             raise StaleCheckpoint(f"checkpoint {path} was written by another engine version")

@@ -84,3 +84,22 @@ def test_too_few_points_come_back_unchanged():
     pts = rounded_wedge(10, radius=0.02)
     out, moved = project_to_creases(pts, np.ones(10, dtype=bool))
     assert np.array_equal(out, pts) and not moved.any()
+
+
+def _noisy(pts: np.ndarray, sigma: float, seed: int) -> np.ndarray:
+    return pts + np.random.default_rng(seed).normal(0, sigma, pts.shape)
+
+
+def test_given_the_scan_a_real_fillet_is_left_round_while_a_rounded_crease_is_sharpened():
+    """G rounds creases, so its output cannot tell a rounded crease from a fillet; the
+    scan can: a scan of a fillet keeps the output round, a scan of a crease lets it move."""
+    output = rounded_wedge(20_000, radius=0.03, seed=4)  # what G made of either part
+    which = np.ones(len(output), dtype=bool)
+    fillet_scan = _noisy(rounded_wedge(20_000, radius=0.04, seed=5), 0.0025, 6)
+    crease_scan = _noisy(rounded_wedge(20_000, radius=1e-4, seed=7), 0.0025, 8)
+    round_band = np.hypot(output[:, 0] + 0.03, output[:, 1] + 0.03) < 0.031  # on the fillet's arc
+    _, moved_fillet = project_to_creases(output, which, reference=fillet_scan)
+    _, moved_crease = project_to_creases(output, which, reference=crease_scan)
+    # measured over 5 seeds: 0.70-0.75 and 0.19-0.24
+    assert moved_crease[round_band].mean() > 0.55
+    assert moved_fillet[round_band].mean() < 0.35

@@ -16,3 +16,26 @@ def test_strays_far_from_every_input_point_are_removed():
     assert kept.shape == (1000, 3)
     assert (support_ratio(kept, surface) <= 1.5).all()
     assert not np.isin(kept, strays).all(axis=1).any()
+
+
+def test_points_a_few_noise_widths_off_the_surface_are_dropped_though_near_the_input():
+    from selfsample.strays import keep_supported, off_surface, support_ratio
+
+    rng = np.random.default_rng(1)
+    surface = cube_surface(20000, noise=0.005, seed=2)
+    on = surface[:2000] + rng.normal(0, 0.002, (2000, 3))
+    lifted = cube_surface(200, seed=3)
+    lifted = lifted[(np.abs(lifted) < 0.8).sum(axis=1) == 2][:40] * 1.02  # 0.02 off the faces, away from edges:
+    # 4 noise widths, within the input's r_8
+    assert (support_ratio(lifted, surface) <= 1.5).mean() > 0.5  # the support test alone keeps most
+    assert np.median(off_surface(lifted, surface)) > 3.0
+    kept = keep_supported(np.vstack([on, lifted]), surface, 1900, rng)
+    assert not np.isin(kept, lifted).all(axis=1).any()
+
+
+def test_clean_input_loses_no_points_to_the_surface_test():
+    from selfsample.strays import off_surface
+
+    surface = cube_surface(20000, seed=5)
+    on = cube_surface(2000, seed=6)
+    assert (off_surface(on, surface) <= 3.0).mean() > 0.995

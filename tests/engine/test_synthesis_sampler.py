@@ -19,9 +19,10 @@ def _prepared(n: int, **params):
 
 
 def _heavily_labelled_cube():
-    """4,000 noisy cube points, 1,767 labelled sharp, 1,024-point subsets, p_T 0.85."""
+    """4,000 noisy cube points, 1,767 labelled sharp, 1,024-point subsets of the whole cloud, p_T 0.85."""
     cloud = PointCloud(cube_surface(4000, noise=0.02, seed=7), None)
-    return prepare(cloud, JobParams(mode="sharp", device="cpu", subset_size=1024, p_target=0.85, p_source=0.2))
+    params = JobParams(mode="sharp", device="cpu", subset_size=1024, p_target=0.85, p_source=0.2, patch_size=0)
+    return prepare(cloud, params)
 
 
 def test_factor_one_draws_exactly_like_training():
@@ -43,8 +44,14 @@ def test_factor_two_doubles_the_subset_and_keeps_the_share_of_positives():
 
 
 def test_synthesis_subsets_never_exceed_half_the_input():
-    prep = _prepared(3000, synthesis_factor=8)
+    prep = _prepared(3000, synthesis_factor=8, patch_size=0)
     assert prep.synthesis_sampler(np.random.default_rng(0)).subset_size == len(prep.unit) // 2
+
+
+def test_synthesis_subsets_of_a_patch_never_exceed_the_patch():
+    prep = _prepared(12000, synthesis_factor=8, patch_size=9000)
+    assert prep.patch_size == 9000
+    assert prep.synthesis_sampler(np.random.default_rng(0)).subset_size == prep.patch_size
 
 
 def test_synthesis_subsets_of_half_the_input_keep_trainings_share_of_positives():

@@ -1,11 +1,14 @@
 """The training loop: stop reasons, events, checkpoints and exact resume."""
 
+import os
+import pickle
+
 import numpy as np
 import pytest
 import torch
 
 from selfsample.events import Stage, StopReason
-from selfsample.train import CHECKPOINT_VERSION, TrainConfig, Trainer, pick_device
+from selfsample.train import CHECKPOINT_VERSION, TrainConfig, Trainer, UnsafeCheckpoint, pick_device
 from tests.support.shapes import cube_surface
 
 
@@ -101,7 +104,7 @@ def test_a_checkpoint_of_another_input_is_refused(tmp_path):
 def test_a_checkpoint_of_an_older_engine_version_is_ignored_and_training_starts_over(tmp_path):
     ckpt = tmp_path / "run.ckpt"
     make(config(max_iterations=5)).run(checkpoint_path=ckpt, checkpoint_every=5)
-    state = torch.load(ckpt, weights_only=False)
+    state = torch.load(ckpt, weights_only=True)  # a checkpoint is plain tensors and values
     state["fingerprint"]["version"] = CHECKPOINT_VERSION - 1
     state["model"] = {}  # an older network's weights would not load either
     torch.save(state, ckpt)
@@ -109,6 +112,37 @@ def test_a_checkpoint_of_an_older_engine_version_is_ignored_and_training_starts_
     out = make(config(max_iterations=5)).run(checkpoint_path=ckpt, checkpoint_every=5)
     assert out.resumed_from is None
     assert out.iterations == 5
+
+
+class RunsCode:
+    """What an attacker with write access to the object store would plant: unpickling it runs a command."""
+
+    def __init__(self, marker) -> None:
+        self.marker = marker
+
+    def __reduce__(self):
+        return (os.system, (f"touch {self.marker}",))
+
+
+@pytest.mark.parametrize("writer", ["torch.save", "pickle.dump"])
+def test_a_checkpoint_that_would_run_code_is_refused_and_nothing_runs(tmp_path, writer):
+    ckpt, marker = tmp_path / "run.ckpt", tmp_path / "ran"
+    make(config(max_iterations=5)).run(checkpoint_path=ckpt, checkpoint_every=5)
+    state = torch.load(ckpt, weights_only=True)
+    state["history"] = [RunsCode(marker)]  # next to a valid fingerprint and weights
+    if writer == "torch.save":
+        torch.save(state, ckpt)
+    else:
+        ckpt.write_bytes(pickle.dumps(state, protocol=2))
+
+    with pytest.raises(UnsafeCheckpoint, match="checkpoint was refused: it holds objects other than tensors"):
+        make(config(max_iterations=5)).run(checkpoint_path=ckpt, checkpoint_every=5)
+    assert not marker.exists(), "the planted command ran"
+    if writer == "torch.save":  # the control: loading it the old way runs the command
+        torch.load(ckpt, weights_only=False)
+    else:
+        pickle.loads(ckpt.read_bytes())
+    assert marker.exists()
 
 
 def test_asking_for_cuda_without_one_is_a_clear_error():

@@ -1,0 +1,130 @@
+"""The output: synthesis from a trained G, then the post-processing steps.
+
+    G --synthesise--> outliers, strays, off-surface points out --> (even density
+      or edge emphasis) --> (bilateral / crease post-filter) --> input frame --> normals
+
+Each step after synthesis removes or moves what G got wrong in a way the
+input can show (isolated points, points with no input support, points off
+the input's local surface), so the output is never worse than its input
+where the network erred.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+import torch
+
+from selfsample.creases import project_to_creases, scan_has_crease
+from selfsample.emphasis import OVERSAMPLE as EDGE_OVERSAMPLE
+from selfsample.emphasis import edge_weighted_subset
+from selfsample.evenness import even_subset
+from selfsample.labels import estimate_normals, label_points
+from selfsample.orient import orient_normals
+from selfsample.outliers import drop_outliers
+from selfsample.params import JobParams, Mode
+from selfsample.postfilter import bilateral_filter
+from selfsample.preparation import Prepared
+from selfsample.strays import keep_supported
+from selfsample.synthesis import synthesise
+
+NORMAL_K = 16
+STRAY_MARGIN = 0.03  # synthesise this much more, so outliers and strays can go
+EVEN_OVERSAMPLE = 5.0  # even_density synthesises this many times the points asked for
+
+
+def synthesise_output(
+    prep: Prepared,
+    model: torch.nn.Module,
+    n_out: int,
+    *,
+    autocast: bool = False,
+    input_points: np.ndarray | None = None,
+    input_normals: np.ndarray | None = None,
+    on_chunk: Callable[[int, int], None] | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """``n_out`` consolidated points (input coordinates) and their normals,
+    oriented outward (:mod:`selfsample.orient`: by the input's own
+    ``input_normals`` at ``input_points`` when the scan had normals).
+
+    synthesise -> drop outliers and strays -> even out the density (sparse
+    mode) -> bilateral post-filter -> back to the input's frame (+ the
+    input's inliers, given as ``input_points``, when include_input).
+    """
+    p = prep.params
+    n_new = max(n_out - len(prep.unit), 0) if p.include_input else n_out
+    rng = np.random.default_rng(p.seed + 2)
+    n_even = int(np.ceil(n_new * _oversample(p)))
+    margin = STRAY_MARGIN if (p.remove_strays or p.remove_outliers) else 0.0
+    n_make = int(np.ceil(n_even * (1 + margin)))
+    new = np.empty((0, 3))
+    if n_new > 0:
+        new = synthesise(
+            model, prep.unit, n_make, prep.synthesis_sampler(rng), prep.device, autocast=autocast, on_chunk=on_chunk
+        )
+        if p.remove_outliers:
+            # The same test as on the input: what G made of an outlier the
+            # input test missed is as isolated in the output as it was there.
+            new = drop_outliers(new, n_even)
+        if p.remove_strays:
+            new = keep_supported(new, prep.unit, n_even, rng)
+        elif len(new) > n_even:
+            new = new[rng.choice(len(new), size=n_even, replace=False)]
+        if p.even_density:
+            new = even_subset(new, n_new, rng)
+        elif (weight := p.edge_weight or 1.0) > 1:  # resolved params always carry it
+            new = edge_weighted_subset(new, n_new, weight, p.k, rng)
+    new, normals = post_filter_output(new, p, prep.unit)
+    # The input joins in its own coordinates, so included points are exact.
+    parts = [prep.frame.from_unit(new)]
+    if p.include_input and input_points is not None:
+        parts.append(np.asarray(input_points, dtype=np.float64))
+        normals = None
+    points = np.concatenate(parts)
+    if len(points) > n_out:
+        points = points[rng.choice(len(points), size=n_out, replace=False)]
+        normals = None
+    if normals is None:
+        normals = estimate_normals(points, min(NORMAL_K, len(points) - 1))
+    reference = input_points if input_normals is not None else None
+    normals = orient_normals(points, normals, reference, input_normals, seed=p.seed)
+    return points, normals.astype(np.float32)
+
+
+def _oversample(p: JobParams) -> float:
+    """Points synthesised per output point, for the draws that choose which to keep."""
+    if p.even_density:
+        return EVEN_OVERSAMPLE
+    return EDGE_OVERSAMPLE if (p.edge_weight or 1.0) > 1 else 1.0
+
+
+def post_filter_output(
+    points: np.ndarray, p: JobParams, scan: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """The bilateral post-filter (the paper's last step), or with
+    ``bilateral_flat`` only for the points whose sharp labels say flat: the
+    filter's precision on the faces without its rounding of the edges
+    (sharp case, one model: edge F 0.887 -> 0.895, precision 0.926 -> 0.945,
+    recall 0.852 -> 0.850; the whole cloud filtered: 0.876, recall 0.794).
+    ``crease`` then projects the sharp-labelled points onto the two faces
+    fitted around them (:mod:`selfsample.creases`), which puts back the
+    edges G rounded; given the ``scan``, only where the scan shows a crease,
+    and the sharp-labelled points elsewhere (fillets, bores, freeform faces)
+    are filtered like the flat ones. Normals come back where the filter computed them and
+    no point moved after it, else None."""
+    if p.post_filter == "none" or len(points) == 0:
+        return points, None
+    smooth, normals = bilateral_filter(points, p.post_filter_passes)
+    if p.post_filter == "bilateral":
+        return smooth, normals
+    edges = label_points(points, Mode.sharp, p.k)
+    if p.post_filter == "bilateral_flat":
+        return np.where(edges[:, None], points, smooth), normals
+    if scan is not None and edges.any():
+        # Sharp-labelled points where the scan shows a fillet, a bore or a freeform
+        # face rather than a crease are smoothed like the flat ones.
+        edges[edges] = scan_has_crease(scan, points[edges])
+    mixed = np.where(edges[:, None], points, smooth)
+    # crease: the moved points' normals would be the blurred ones; re-estimated downstream.
+    return project_to_creases(mixed, edges)[0], None
