@@ -13,11 +13,14 @@ recomputed by anyone from the code alone; generated files are never committed.
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, field
+import zlib
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 import trimesh
+
+from . import families
 
 #: Where the meshes and scans live unless ``--data`` or ``SELFSAMPLE_DATA`` says otherwise.
 DEFAULT_DATA_DIR = Path(__file__).resolve().parents[2].parent / "shared" / "data"
@@ -266,7 +269,11 @@ def build_case(name: str, root: Path, *, real_max_points: int = CASE_POINTS, poi
         return make_denoise(root, float(name.split("-", 1)[1]), points)
     if name in ("anchor", "leg"):
         return make_real(root, name, real_max_points)
-    raise ValueError(f"unknown case {name!r}; known: {', '.join(CASE_NAMES)}")
+    if name.split(":", 1)[0] in FAMILY_PREFIXES:
+        return make_family(FamilySpec.parse(name, points), root)
+    raise ValueError(
+        f"unknown case {name!r}; known: {', '.join(CASE_NAMES)}, fam:<shape>[:<noise%>:<outlier%>:<points>], famdn:..."
+    )
 
 
 def write_case(case: Case, folder: Path) -> Path:
@@ -277,3 +284,99 @@ def write_case(case: Case, folder: Path) -> Path:
     np.savetxt(tmp, case.points, fmt="%.7f")
     tmp.replace(path)
     return path
+
+
+# ------------------------------------------------------------ shape families
+#: ``fam:`` cases run in sharp mode (a user's default), ``famdn:`` the same inputs in denoise mode.
+FAMILY_PREFIXES = {"fam": "sharp", "famdn": "denoise"}
+#: Defaults of a family case: Gaussian sigma and outlier share in % (of the diagonal, of the points).
+FAMILY_NOISE_PERCENT = 0.25
+FAMILY_OUTLIER_PERCENT = 1.0
+
+
+@dataclass(frozen=True)
+class FamilySpec:
+    """A parsed ``fam[dn]:<shape>[:<noise%>:<outlier%>:<points>]`` case name."""
+
+    prefix: str
+    shape: str
+    noise_percent: float = FAMILY_NOISE_PERCENT
+    outlier_percent: float = FAMILY_OUTLIER_PERCENT
+    points: int = CASE_POINTS
+
+    @classmethod
+    def parse(cls, name: str, points: int = CASE_POINTS) -> FamilySpec:
+        """Missing fields take the defaults; ``points`` is the size when the name gives none."""
+        prefix, *rest = name.split(":")
+        if prefix not in FAMILY_PREFIXES or not 1 <= len(rest) <= 4 or not rest[0]:
+            raise ValueError(f"bad family case {name!r}: expected {prefix}:<shape>[:<noise%>:<outlier%>:<points>]")
+        try:
+            families.family_of(rest[0])
+        except KeyError:
+            raise ValueError(f"unknown shape {rest[0]!r} in {name!r}") from None
+        noise, outliers, size = (rest[1:] + ["", "", ""])[:3]  # an empty field is its default
+        return cls(
+            prefix,
+            rest[0],
+            float(noise) if noise else FAMILY_NOISE_PERCENT,
+            float(outliers) if outliers else FAMILY_OUTLIER_PERCENT,
+            int(size) if size else points,
+        )
+
+    @property
+    def real(self) -> bool:
+        return families.family_of(self.shape) == "real"
+
+    @property
+    def name(self) -> str:
+        """The canonical name: every field written, so variants never share a results row
+        (a real scan gets no noise or outliers added, so its name leaves them empty)."""
+        if self.real:
+            return f"{self.prefix}:{self.shape}:::{self.points}"
+        return f"{self.prefix}:{self.shape}:{self.noise_percent:g}:{self.outlier_percent:g}:{self.points}"
+
+    @property
+    def mode(self) -> str:
+        return FAMILY_PREFIXES[self.prefix]
+
+    @property
+    def seed(self) -> int:
+        """From the shape and the input's settings, never from the run: a case is the same on every build."""
+        return zlib.crc32(self.name.split(":", 1)[1].encode()) % 1_000_000
+
+
+def make_family(spec: FamilySpec, root: Path) -> Case:
+    """A shape of :mod:`benchmarks.quality.families`, sampled, noised and given outliers.
+
+    Kind ``sharp`` (``denoise`` for famdn:) for every synthetic shape, so the
+    sharp measures and EAR apply; ``facts['creases']`` says whether the mesh has
+    any, which the smooth family's have not. Real shapes are the existing real
+    cases (their own size cap, no noise added, no truth) in the spec's mode.
+    """
+    family = families.family_of(spec.shape)
+    if spec.real:
+        case = make_real(root, spec.shape, spec.points)
+        return replace(case, name=spec.name, mode=spec.mode, facts={"family": family, "shape": spec.shape})
+    facts = {"family": family, "shape": spec.shape, "noise_percent": spec.noise_percent}
+    facts["outlier_percent"] = spec.outlier_percent
+    mesh = families.build_shape(spec.shape)
+    sigma, share = spec.noise_percent / 100.0, spec.outlier_percent / 100.0
+    pts, _ = sample_uniform(mesh, spec.points, spec.seed)
+    rng = np.random.default_rng(spec.seed)
+    pts = add_noise(pts, sigma, rng) if sigma > 0 else pts
+    pts = replace_with_outliers(pts, share, rng)[0] if share > 0 else pts
+    creases = families.has_creases(spec.shape)
+    return Case(
+        name=spec.name,
+        kind="sharp" if spec.mode == "sharp" else "denoise",
+        mode=spec.mode,
+        points=pts,
+        mesh=mesh,
+        noise_sigma=sigma,
+        has_outliers=share > 0,
+        target_points=2 * spec.points if spec.mode == "sharp" else spec.points,
+        seed=spec.seed,
+        description=f"{family} family: {spec.shape}, {spec.points} uniform samples, Gaussian noise "
+        f"sigma={sigma:g} (of the diagonal), {spec.outlier_percent:g}% outliers" + ("" if creases else "; no creases"),
+        facts={**facts, "creases": creases},
+    )

@@ -10,7 +10,7 @@ do not depend on the count.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -36,6 +36,16 @@ COVERAGE_SAMPLES = 20_000
 OUTLIER_SIGMAS = 3.0
 #: ... or, on a noise-free case, than this fraction of the diagonal.
 OUTLIER_FLOOR = 0.01
+#: ``far_share``: points farther than this from the surface were thrown off it, at any noise level
+#: (0.02 of the bounding sphere's radius).
+FAR_DISTANCE = 0.01
+#: Neighbours of the edge-like detector (surface variation, ``metrics.surface_variation``) ...
+EDGE_LIKE_K = 16
+#: ... and its threshold: a clean, noise-free sample of the torus has no point above it at
+#: 3k to 50k points (99.9th percentile 0.020 at 3k, 0.003 at 20k), a 90-degree crease reaches 0.1.
+EDGE_LIKE_THRESHOLD = 0.03
+#: Output points on curved faces whose normals are estimated (a deterministic subset, for time).
+CURVED_QUERIES = 5_000
 
 
 @dataclass(frozen=True)
@@ -48,6 +58,8 @@ class Truth:
     sharp_query: np.ndarray
     sharp_normals: np.ndarray
     outlier_threshold: float
+    #: per mesh face: on a curved surface (``metrics.curved_faces``)
+    curved: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
 
 
 def build_truth(case: Case) -> Truth | None:
@@ -59,7 +71,8 @@ def build_truth(case: Case) -> Truth | None:
     samples, _ = case.mesh.sample(COVERAGE_SAMPLES, return_index=True, seed=case.seed + 100)
     threshold = OUTLIER_SIGMAS * case.noise_sigma if case.noise_sigma > 0 else OUTLIER_FLOOR
     query, normals = sharp_region(case, surface, edges, threshold)
-    return Truth(surface, edges, np.asarray(samples), query, normals, threshold)
+    curved = m.curved_faces(case.mesh, EDGE_ANGLE_DEG)
+    return Truth(surface, edges, np.asarray(samples), query, normals, threshold, curved)
 
 
 def sharp_region(
@@ -97,23 +110,35 @@ def evaluate(case: Case, truth: Truth | None, output: np.ndarray, seed: int = 0)
     }
     if truth is None:
         return Evaluation(res, None)
-    dist = truth.surface.distance(output)
+    dist, face, foot = truth.surface.closest(output)
     sd = m.surface_distance(dist, truth.outlier_threshold)
     res.update(
         dist_mean=sd.mean,
         dist_p95=sd.p95,
         outlier_share=sd.outlier_share,
+        far_share=m.far_share(dist, FAR_DISTANCE),
         coverage_p95=m.coverage_p95(truth.surface_samples, at_input),
     )
+    idx = _sized(case, len(output), seed)
     if len(truth.edge_samples):
-        res.update(_sharp_measures(case, truth, output, dist, seed))
+        res.update(_sharp_measures(case, truth, output, dist, idx))
+    else:
+        res["spurious_edge_share"] = spurious_edge_share(truth, at_input)
+    if truth.curved.any():
+        res.update(_curved_measures(case, truth, output, (dist, face, foot), idx, seed))
     return Evaluation(res, dist)
 
 
-def _sharp_measures(case: Case, truth: Truth, output: np.ndarray, dist: np.ndarray, seed: int) -> dict[str, float]:
-    idx = np.arange(len(output))
-    if len(output) > case.target_points:
-        idx = np.sort(np.random.default_rng(seed).choice(len(output), case.target_points, replace=False))
+def _sized(case: Case, n_out: int, seed: int) -> np.ndarray:
+    """Indices of at most ``case.target_points`` outputs: the size every edge and normal measure sees."""
+    if n_out <= case.target_points:
+        return np.arange(n_out)
+    return np.sort(np.random.default_rng(seed).choice(n_out, case.target_points, replace=False))
+
+
+def _sharp_measures(
+    case: Case, truth: Truth, output: np.ndarray, dist: np.ndarray, idx: np.ndarray
+) -> dict[str, float]:
     sized = output[idx]
     res: dict[str, float] = {"n_eval": float(len(sized))}
     for tau in TAUS:
@@ -126,4 +151,49 @@ def _sharp_measures(case: Case, truth: Truth, output: np.ndarray, dist: np.ndarr
     res["nerr_in_out"] = m.median_normal_error(truth.sharp_query, truth.sharp_normals, joint, NORMAL_K)
     res["nerr_out"] = m.median_normal_error(truth.sharp_query, truth.sharp_normals, sized, NORMAL_K)
     res["sharp_queries"] = float(len(truth.sharp_query))
+    return res
+
+
+def spurious_edge_share(truth: Truth, cloud: np.ndarray) -> float:
+    """Share of ``cloud``'s points on the surface (within FAR_DISTANCE) that look
+    like a crease to a fixed detector: surface variation over the EDGE_LIKE_K
+    nearest points of the cloud above EDGE_LIKE_THRESHOLD.
+
+    Meant for shapes with no crease, where every such point is a false one;
+    ``cloud`` is at the input's size so every method's neighbourhoods span
+    the same area. Residual noise also reads as edge-like (at sigma 0.25% of
+    the diagonal most of a 20k input does), so compare with the input's row.
+    """
+    if len(cloud) <= EDGE_LIKE_K:
+        return float("nan")
+    on_surface = truth.surface.distance(cloud) <= FAR_DISTANCE
+    edge_like = m.surface_variation(cloud, EDGE_LIKE_K) > EDGE_LIKE_THRESHOLD
+    return float(np.mean(edge_like[on_surface])) if on_surface.any() else float("nan")
+
+
+def _curved_measures(
+    case: Case,
+    truth: Truth,
+    output: np.ndarray,
+    closest: tuple[np.ndarray, np.ndarray, np.ndarray],
+    idx: np.ndarray,
+    seed: int,
+) -> dict[str, float]:
+    """False sharpening: normals and distances of output points on curved faces,
+    away (SHARP_RADIUS) from every crease, where a crease step should leave the
+    surface alone. Points off the surface (FAR_DISTANCE) are far_share's and
+    left out, or a handful of them would make the mean distance."""
+    dist, face, foot = closest
+    on = truth.curved[face] & (dist <= FAR_DISTANCE)
+    if len(truth.edge_samples):
+        on &= cKDTree(truth.edge_samples).query(foot)[0] > SHARP_RADIUS
+    res: dict[str, float] = {"curved_points": float(on.sum())}
+    if not on.any():
+        return res
+    query = idx[on[idx]]
+    if len(query) > CURVED_QUERIES:
+        query = np.sort(np.random.default_rng(seed + 1).choice(query, CURVED_QUERIES, replace=False))
+    normals = truth.surface.mesh.face_normals[face[query]]
+    res["curved_normal_err"] = m.mean_normal_error(output[query], normals, output[idx], NORMAL_K)
+    res["curved_surface"] = float(dist[on].mean())
     return res

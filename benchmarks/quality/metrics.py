@@ -250,3 +250,70 @@ def median_normal_error(query: np.ndarray, true_normals: np.ndarray, cloud: np.n
     if len(query) == 0:
         return float("nan")
     return float(np.median(unoriented_angle_deg(pca_normals(query, cloud, k), true_normals)))
+
+
+def mean_normal_error(query: np.ndarray, true_normals: np.ndarray, cloud: np.ndarray, k: int) -> float:
+    """Mean angle (degrees) of :func:`pca_normals` at ``query`` against the true
+    normals: the mean, not the median, so a minority of points bent by a false
+    crease on a curved face shows in the number."""
+    if len(query) == 0:
+        return float("nan")
+    return float(np.mean(unoriented_angle_deg(pca_normals(query, cloud, k), true_normals)))
+
+
+# ----------------------------------------------------- off the flat faces
+def far_share(surface_dist: np.ndarray, far: float) -> float:
+    """Share of points farther than ``far`` from the true surface.
+
+    A fixed distance, unlike ``outlier_share``'s noise-relative one, so a
+    point thrown off the surface counts the same at every noise level.
+    """
+    return float(np.mean(surface_dist > far)) if len(surface_dist) else float("nan")
+
+
+def surface_variation(points: np.ndarray, k: int = 16) -> np.ndarray:
+    """Pauly's surface variation l0 / (l0 + l1 + l2) of each point's ``k``
+    nearest points (itself included): about 0 on a smooth, densely sampled
+    surface, up to 1/3 where the neighbourhood is no surface at all, and well
+    above the smooth level where two faces meet. It needs no normals and no
+    method's labels, so it scores every method's output the same way."""
+    _, idx = cKDTree(points).query(points, k=min(k, len(points)))
+    nb = points[idx] - points[idx].mean(axis=1, keepdims=True)
+    eig = np.linalg.eigvalsh(np.einsum("mki,mkj->mij", nb, nb))
+    return eig[:, 0] / np.maximum(eig.sum(axis=1), 1e-30)
+
+
+def curved_faces(
+    mesh: trimesh.Trimesh, sharp_deg: float = 30.0, flat_deg: float = 0.5, narrow: float = 0.03
+) -> np.ndarray:
+    """Which faces tessellate a curved surface (a bore, a fillet, a freeform patch).
+
+    Faces are grouped into coplanar patches (neighbours within ``flat_deg``). A
+    patch is curved when it meets a neighbour at a smooth angle (``flat_deg``
+    to ``sharp_deg``) and is narrow: 2 * area / perimeter, its width for a
+    strip or a ring, below ``narrow``. The width test keeps a large planar face
+    out that merely touches a fillet at its tangent line, where the
+    neighbouring-normal test alone would mark the whole face curved.
+    """
+    angles = np.degrees(mesh.face_adjacency_angles)
+    adj = mesh.face_adjacency
+    label, n_patch = _coplanar_patches(len(mesh.faces), adj[angles < flat_deg])
+    bordered = np.zeros(n_patch, dtype=bool)
+    bordered[label[adj[(angles >= flat_deg) & (angles <= sharp_deg)].ravel()]] = True
+    area = np.bincount(label, weights=mesh.area_faces, minlength=n_patch)
+    ends = mesh.vertices[mesh.face_adjacency_edges]
+    length = np.linalg.norm(ends[:, 1] - ends[:, 0], axis=1)
+    cut = label[adj[:, 0]] != label[adj[:, 1]]
+    perimeter = np.bincount(label[adj[cut].ravel()], weights=np.repeat(length[cut], 2), minlength=n_patch)
+    width = 2 * area / np.maximum(perimeter, 1e-12)
+    return (bordered & (width < narrow))[label]
+
+
+def _coplanar_patches(n_faces: int, pairs: np.ndarray) -> tuple[np.ndarray, int]:
+    """Connected components of the faces joined by ``pairs``: (label per face, count)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n_faces, n_faces))
+    count, label = connected_components(graph, directed=False)
+    return label, int(count)
