@@ -30,6 +30,7 @@ from service.routes import health, jobs
 from service.security_headers import SecurityHeadersMiddleware
 from service.uploads import sweep_stale_uploads
 from worker import queue as jobqueue
+from worker import webhooks
 from worker.records import JobRecords
 from worker.settings import Settings, get_settings
 from worker.storage import StorageError, StorageFull, open_storage
@@ -71,7 +72,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         if removed:
             log.warning("removed %d half-received upload(s) left by an API process that died", removed)
         _index_owners(svc)
+        stop_drainer = None
+        if settings.webhook_allowed_hosts:  # the API drains the webhook outbox too: a notice waits for no worker
+            _, stop_drainer = webhooks.start_drainer(svc.records, settings)
         yield
+        if stop_drainer is not None:
+            stop_drainer.set()
         await svc.aredis.aclose()
         svc.redis.close()
 

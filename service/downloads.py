@@ -7,9 +7,11 @@ the download must be verifiable and resumable:
   file (the job's result summary keeps it too); ``If-None-Match`` with it
   answers 304, so a station that already has the file fetches nothing;
 * on local storage Starlette's :class:`FileResponse` serves ``Range``
-  (206 with ``Content-Range``, 416 with ``Content-Range: bytes */size``
-  for a range past the end, ``If-Range`` against the ETag); S3 objects are
-  streamed whole (``Accept-Ranges: none``), with the same ETag.
+  (206 with ``Content-Range``, ``If-Range`` against the ETag); its refusals,
+  416 with ``Content-Range: bytes */size`` for a range past the end and 400
+  for a malformed ``Range``, are answered as problems like every other error
+  (:class:`ProblemFileResponse`). S3 objects are streamed whole
+  (``Accept-Ranges: none``), with the same ETag.
 """
 
 from __future__ import annotations
@@ -19,7 +21,11 @@ from collections.abc import Iterator
 from fastapi import HTTPException, Request, Response
 from fastapi.responses import FileResponse, StreamingResponse
 from starlette.concurrency import iterate_in_threadpool
+from starlette.datastructures import Headers
+from starlette.responses import MalformedRangeHeader, RangeNotSatisfiable
+from starlette.types import Receive, Scope, Send
 
+from service.problems import problem
 from worker.storage import LocalStorage, Storage
 
 CHUNK = 1024 * 1024
@@ -28,12 +34,46 @@ CHUNK = 1024 * 1024
 DOWNLOAD_RESPONSES = {
     206: {"description": "the requested byte range (local storage; `Range: bytes=a-b`)"},
     304: {"description": "`If-None-Match` names the file's ETag: the caller has it already"},
-    # Starlette's own answer, empty text/plain rather than a problem (service/problems.py)
-    416: {
-        "description": "the requested range starts past the end of the file (`Content-Range: bytes */size`)",
-        "content": {"text/plain": {}},
-    },
+    400: {"description": "a malformed `Range` header (local storage)"},
+    416: {"description": "the requested range starts past the end of the file (`Content-Range: bytes */size`)"},
 }
+
+
+class ProblemFileResponse(FileResponse):
+    """Starlette's FileResponse, whose Range refusals (400, 416) are problems, not text/plain.
+
+    The range is checked here first with Starlette's own parser, under the same
+    conditions FileResponse applies it (GET/HEAD, an ``If-Range`` that matches),
+    so what is served, or refused, does not change; only the refusal's shape does.
+    """
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        refusal = self._range_refusal(scope)
+        if refusal is not None:
+            await refusal(scope, receive, send)
+            return
+        await super().__call__(scope, receive, send)
+
+    def _range_refusal(self, scope: Scope) -> Response | None:
+        headers = Headers(scope=scope)
+        http_range, if_range = headers.get("range"), headers.get("if-range")
+        if (
+            http_range is None
+            or self.stat_result is None
+            or scope.get("method", "GET").upper() not in ("GET", "HEAD")
+            or (if_range is not None and not self._should_use_range(if_range))
+        ):
+            return None
+        size = self.stat_result.st_size
+        try:
+            self._parse_range_header(http_range, size)
+        except MalformedRangeHeader as exc:
+            reason = exc.content.rstrip(".")
+            return problem(400, f"malformed Range header ({reason}); send e.g. `Range: bytes=0-1023`")
+        except RangeNotSatisfiable:
+            detail = f"the requested range starts past the end of the file ({size} bytes)"
+            return problem(416, detail, headers={"Content-Range": f"bytes */{size}"})
+        return None
 
 
 def file_download(
@@ -62,7 +102,7 @@ def file_download(
             stat = path.stat()
         except FileNotFoundError:
             raise _missing(key) from None
-        return FileResponse(path, stat_result=stat, media_type=media_type, headers=headers)
+        return ProblemFileResponse(path, stat_result=stat, media_type=media_type, headers=headers)
     return _streamed(storage, key, media_type, headers)
 
 

@@ -26,6 +26,8 @@ from pydantic import BaseModel, Field
 from pydantic.json_schema import SkipJsonSchema
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
+from service.security_headers import API_POLICY, REFERRER_POLICY
+
 MEDIA_TYPE = "application/problem+json"
 LOCATIONS = ("body", "query", "path", "header", "cookie")
 PROBLEM_REF = "#/components/schemas/Problem"
@@ -66,6 +68,8 @@ def problem(
     response = JSONResponse(body.model_dump(exclude_none=True), status, headers=headers, media_type=MEDIA_TYPE)
     # also on a 500, which leaves before the security-headers middleware sees it
     response.headers.setdefault("X-Content-Type-Options", "nosniff")
+    response.headers.setdefault("Referrer-Policy", REFERRER_POLICY)
+    response.headers.setdefault("Content-Security-Policy", API_POLICY)
     return response
 
 

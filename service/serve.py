@@ -9,7 +9,10 @@ API (uvicorn). A worker that dies is restarted (with backoff when it keeps
 dying). Ctrl-C or SIGTERM stops the API, then the workers (warm first: a job
 gets ``shutdown_grace`` seconds; then its process is killed and the job,
 abandoned, is re-queued and resumed from its checkpoint at the next start),
-then the embedded Redis.
+then the embedded Redis. Every child holds a lifeline to ``serve``
+(:mod:`worker.lifeline`, Linux): a ``serve`` killed with SIGKILL, which runs
+none of that, still takes its Redis, its workers and their job processes
+with it.
 
 Without API keys the API runs open (``allow_anonymous``), bound to
 127.0.0.1 by default, and says so at start-up.
@@ -33,6 +36,7 @@ from typing import Any
 
 from pydantic import ValidationError
 
+from worker import lifeline
 from worker.settings import Settings, describe_invalid_settings, get_settings
 
 log = logging.getLogger("selfsample.serve")
@@ -74,9 +78,17 @@ class Child:
     started_at: float = 0.0
     restarts: int = 0
     next_start: float = 0.0
+    death_signal: int = signal.SIGKILL  # what the kernel sends it when serve dies
 
     def start(self) -> None:
-        self.proc = subprocess.Popen(self.argv, env=self.env, start_new_session=True)
+        """Start it in a session of its own (Ctrl-C reaches only serve, which stops the children
+        in order) but on a lifeline: should serve be killed, the kernel kills it too."""
+        self.proc = subprocess.Popen(
+            self.argv,
+            env={**self.env, lifeline.PARENT_ENV: str(os.getpid())},
+            start_new_session=True,
+            preexec_fn=lifeline.preexec(self.death_signal),
+        )
         self.started_at = time.monotonic()
 
     @property
@@ -120,7 +132,9 @@ class Supervisor:
             "--loglevel",
             "warning",
         ]
-        self.redis = Child("redis", argv, dict(os.environ))
+        # SIGTERM: Redis flushes its append-only file and exits at once. Workers get SIGKILL:
+        # a warm shutdown would wait for the running job; its checkpoint is stored anyway.
+        self.redis = Child("redis", argv, dict(os.environ), death_signal=signal.SIGTERM)
         self.redis.start()
         url = f"redis://127.0.0.1:{port}/0"
         _wait_for_redis(url, self.redis)

@@ -31,7 +31,7 @@ from python_multipart.multipart import MultipartParser, parse_options_header
 
 from selfsample.io import PointCloud, ScanError, read_scan, scan_format
 from selfsample.params import JobParams
-from worker import webhooks
+from worker import callback_urls
 from worker.settings import Settings
 from worker.storage import DISK_FULL_ERRNOS
 
@@ -312,7 +312,7 @@ def check_upload(staged: StagedUpload, settings: Settings) -> CheckedUpload:
             "params",
         )
     if params.callback_url is not None:
-        refused = webhooks.refusal(params.callback_url, settings)
+        refused = callback_urls.refusal(params.callback_url, settings)
         if refused:
             raise UploadRejected(422, [_error("callback_url", refused)], "params")
     try:

@@ -18,6 +18,7 @@ from pydantic import ValidationError
 from redis import Redis
 from redis.exceptions import RedisError
 
+from worker import scratch
 from worker.records import JobRecords
 from worker.retention import sweep
 from worker.settings import describe_invalid_settings, get_settings
@@ -77,7 +78,11 @@ def run_gc(args: argparse.Namespace) -> int:
     try:
         records = JobRecords(Redis.from_url(settings.redis_url, socket_timeout=30), settings.redis_prefix)
         report = sweep(
-            records, open_storage(settings.storage_url), settings.retention_days, now=args.now, dry_run=args.dry_run
+            records,
+            open_storage(settings.storage_url, create=not args.dry_run),  # a dry run makes no folder either
+            settings.retention_days,
+            now=args.now,
+            dry_run=args.dry_run,
         )
     except RedisError as exc:
         print(f"selfsample gc: error: the job database (Redis) failed: {exc}", file=sys.stderr)
@@ -85,6 +90,10 @@ def run_gc(args: argparse.Namespace) -> int:
     except StorageError as exc:
         print(f"selfsample gc: error: the storage cannot be opened: {exc}", file=sys.stderr)
         return 1
+    for folder in scratch.reclaim(settings.work_dir, dry_run=args.dry_run):
+        print(
+            f"selfsample gc: {'would remove' if args.dry_run else 'removed'} scratch folder {folder}", file=sys.stderr
+        )
     cutoff = datetime.fromtimestamp(report.cutoff, tz=UTC).strftime("%Y-%m-%d %H:%M:%S UTC")
     for job_id in report.expired:
         print(job_id)

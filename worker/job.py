@@ -32,7 +32,7 @@ from redis.exceptions import RedisError
 from selfsample.events import JobCanceled
 from selfsample.io import PointCloud, ScanError, read_scan, write_scan
 from selfsample.params import JobParams
-from worker import webhooks
+from worker import scratch, webhooks
 from worker.keys import (
     CHECKPOINT,
     CURVE,
@@ -88,6 +88,9 @@ class JobRun:
         root = Path(settings.work_dir).expanduser().resolve()
         root.mkdir(parents=True, exist_ok=True)
         self.work_dir = Path(tempfile.mkdtemp(prefix=f"{job_id}-", dir=root))
+        # Held while this attempt lives: a worker starting later reclaims the folder of a
+        # killed attempt, whose lock the kernel dropped (worker.scratch).
+        self._scratch_lock = scratch.hold(self.work_dir)
         self.checkpoint_path = self.work_dir / CHECKPOINT
 
     def run(self) -> dict[str, Any]:
@@ -106,6 +109,7 @@ class JobRun:
             return self._attempt(started)
         finally:
             shutil.rmtree(self.work_dir, ignore_errors=True)
+            scratch.release(self._scratch_lock)
 
     def _start(self, record: JobRecord) -> JobRecord | None:
         attempt = record.attempts + 1

@@ -157,6 +157,10 @@ def _expire(records: JobRecords, storage: Storage, record: JobRecord, now: float
     records.conn.set(tombstone_key(records, record.id), json.dumps(asdict(tombstone)), ex=TOMBSTONE_TTL)
     records.delete(record.id)
     jobqueue.forget(records.conn, record.id)
+    try:  # again, now the record is gone: a preview cached while the files went (service.routes.preview)
+        storage.delete_prefix(job_prefix(record.id))
+    except Exception as exc:
+        log.warning("job %s: a file written during its removal may remain (%s)", record.id, exc)
     return None
 
 

@@ -22,6 +22,15 @@ Why a subclass rather than RQ's defaults:
   The abandoned job is retried (it was enqueued with ``Retry``) and the next
   worker resumes it from its checkpoint.
 
+* **No orphaned job process under ``serve``.** A worker started by
+  ``selfsample serve`` holds a lifeline to it and passes one on to each horse
+  (:mod:`worker.lifeline`): a SIGKILLed ``serve`` takes its workers and
+  their jobs with it.
+
+* **Webhooks at least once.** The worker parent drains the webhook outbox in
+  a thread (:func:`worker.webhooks.start_drainer`), so a notice whose sender
+  was killed is sent by whichever worker is alive.
+
 * **Retention.** The same maintenance also runs the retention sweep
   (:func:`worker.retention.periodic_sweep`): one worker of all of them, once
   per ``gc_interval``, removes finished jobs past ``retention_days``.
@@ -40,6 +49,7 @@ from rq import defaults
 from rq.job import Job
 from rq.worker import SpawnWorker
 
+from worker import lifeline
 from worker.settings import get_settings
 
 
@@ -73,6 +83,22 @@ class Worker(SpawnWorker):
         super().__init__(*args, **kwargs)
         self.abandoned_grace = settings.abandoned_grace
 
+    def work(self, *args: Any, **kwargs: Any) -> bool:
+        """RQ's work loop, with the webhook outbox drained beside it (only in the worker
+        parent: a horse is rebuilt with ``find_by_key`` and never calls this)."""
+        from worker import webhooks
+        from worker.records import JobRecords
+
+        settings = get_settings()
+        from worker import scratch
+
+        scratch.reclaim(settings.work_dir)  # scratch folders of job processes killed earlier
+        _, stop = webhooks.start_drainer(JobRecords(self.connection, settings.redis_prefix), settings)
+        try:
+            return super().work(*args, **kwargs)
+        finally:
+            stop.set()
+
     def run_maintenance_tasks(self) -> None:
         """RQ's registry clean-up, then (when it is this worker's turn) the retention sweep."""
         super().run_maintenance_tasks()
@@ -91,6 +117,17 @@ class Worker(SpawnWorker):
                 len(report.failed),
                 "; more are due" if report.more else "",
             )
+
+    def fork_work_horse(self, job: Job, queue: Any) -> None:
+        """Spawn the horse with this worker named as the parent it must not outlive
+        (only under ``serve``: see :mod:`worker.lifeline`)."""
+        lifeline.pass_on()
+        super().fork_work_horse(job, queue)
+
+    def setup_work_horse_signals(self) -> None:
+        """RQ's horse signals, then, in the horse, the lifeline to this worker."""
+        super().setup_work_horse_signals()
+        lifeline.hold_from_environment()
 
     def get_heartbeat_ttl(self, job: Job, working_time: float = 0.0) -> int:
         """How long a running job's heartbeat stays valid: interval + grace, not + 60 s."""

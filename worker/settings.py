@@ -8,6 +8,8 @@ environment (or a ``.env`` file), and a worker started with the standard
 
 from __future__ import annotations
 
+import ipaddress
+import re
 from functools import lru_cache
 from pathlib import Path
 from typing import Annotated, Literal
@@ -74,6 +76,15 @@ class Settings(BaseSettings):
         description="hosts a job's callback_url may name, comma separated: `station.lab`, "
         "`*.lab.example` (any subdomain), `*` (any host); empty: webhooks off",
     )
+    webhook_allowed_networks: Annotated[list[ipaddress.IPv4Network | ipaddress.IPv6Network], NoDecode] = Field(
+        default_factory=list,
+        description="CIDR networks a callback_url may resolve to although they are not public "
+        "(loopback, private, link-local ...), comma separated, e.g. `10.20.0.0/16`; empty: public addresses only",
+    )
+    webhook_allowed_ports: Annotated[list[str], NoDecode] = Field(
+        default_factory=lambda: ["80", "443"],
+        description="ports a callback_url may name, comma separated: `443`, `8000-8099`",
+    )
     webhook_secret: SecretStr | None = Field(
         None, description="HMAC-SHA256 key that signs webhook deliveries (at least 16 characters)"
     )
@@ -99,6 +110,36 @@ class Settings(BaseSettings):
         if isinstance(value, str):
             return [k.strip() for k in value.split(",") if k.strip()]
         return value
+
+    @field_validator("webhook_allowed_networks", mode="before")
+    @classmethod
+    def _split_networks(cls, value: object) -> object:
+        if isinstance(value, str):
+            value = [n.strip() for n in value.split(",") if n.strip()]
+        if isinstance(value, list):
+            return [ipaddress.ip_network(n, strict=False) if isinstance(n, str) else n for n in value]
+        return value
+
+    @field_validator("webhook_allowed_ports", mode="before")
+    @classmethod
+    def _split_ports(cls, value: object) -> object:
+        if isinstance(value, str | int):
+            value = [p.strip() for p in str(value).split(",") if p.strip()]
+        if isinstance(value, list):
+            value = [str(p).replace(" ", "") for p in value]
+            for item in value:
+                m = re.fullmatch(r"(\d{1,5})(?:-(\d{1,5}))?", item)
+                if m is None or not 1 <= int(m[1]) <= int(m[2] or m[1]) <= 65535:
+                    raise ValueError(f"{item!r} is not a port (1-65535) or a range of ports like 8000-8099")
+        return value
+
+    def webhook_port_allowed(self, port: int) -> bool:
+        """``port`` is one of ``webhook_allowed_ports`` (a port or a ``low-high`` range)."""
+        for item in self.webhook_allowed_ports:
+            low, _, high = item.partition("-")
+            if int(low) <= port <= int(high or low):
+                return True
+        return False
 
     @model_validator(mode="after")
     def _webhooks_need_a_secret(self) -> Settings:
@@ -128,7 +169,7 @@ class Settings(BaseSettings):
             if isinstance(value, bool):
                 text = "true" if value else "false"
             elif isinstance(value, list):
-                text = ",".join(value)
+                text = ",".join(map(str, value))
             else:
                 text = str(value)
             env[f"SELFSAMPLE_{name.upper()}"] = text

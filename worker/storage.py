@@ -74,9 +74,12 @@ def clean_key(key: str) -> str:
 class LocalStorage:
     """Files under a root directory (a local disk or a shared mount)."""
 
-    def __init__(self, root: str | Path) -> None:
+    def __init__(self, root: str | Path, create: bool = True) -> None:
+        """``create=False`` leaves a missing root missing (it then holds nothing): a dry run
+        (``selfsample gc --dry-run``) changes nothing, not even by making a folder."""
         self.root = Path(root).expanduser().resolve()
-        self.root.mkdir(parents=True, exist_ok=True)
+        if create:
+            self.root.mkdir(parents=True, exist_ok=True)
 
     def __repr__(self) -> str:
         return f"LocalStorage({str(self.root)!r})"
@@ -155,13 +158,14 @@ def probe_writable(storage: Storage) -> None:
     storage.delete_prefix(key)
 
 
-def open_storage(url: str) -> Storage:
-    """The store a URL names: a plain path or ``file://`` (local), ``s3://`` (S3)."""
+def open_storage(url: str, create: bool = True) -> Storage:
+    """The store a URL names: a plain path or ``file://`` (local), ``s3://`` (S3);
+    ``create=False``: a local root that does not exist is not made."""
     parsed = urlparse(url)
     scheme = parsed.scheme.lower()
     if scheme in ("", "file"):
         path = unquote(parsed.netloc + parsed.path) if scheme == "file" else url
-        return LocalStorage(path)
+        return LocalStorage(path, create=create)
     if scheme == "s3":
         from worker.storage_s3 import S3Storage  # optional dependency (boto3)
 

@@ -20,12 +20,16 @@ views line up), ``X-Has-Labels`` / ``X-Has-Displacement`` ("1" or "0").
 The input preview exists from submission on (sampled from the uploaded
 scan, unlabelled); once the job succeeded it comes from the worker's
 labelled ``preview_input.ply``. Finished previews are cached in the job's
-storage folder, so they go when the job is deleted.
+storage folder, so they go when the job is deleted, even one whose preview was
+being built while the DELETE ran: the cache is written only while the record
+exists, and checked again after the write (see :func:`write_cache`).
 """
 
 from __future__ import annotations
 
+import logging
 import tempfile
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -40,9 +44,11 @@ from service.auth import require_api_key
 from service.context import ServicesDep
 from service.schemas import AUTH
 from service.tenancy import job_access, no_such_job
-from worker.keys import LABELS, PREVIEW_INPUT, PREVIEW_POINTS, PREVIEW_RESULT, job_key
+from worker.keys import LABELS, PREVIEW_INPUT, PREVIEW_POINTS, PREVIEW_RESULT, job_key, job_prefix
 from worker.records import JobRecord, JobState
-from worker.storage import Storage
+from worker.storage import Storage, StorageError
+
+log = logging.getLogger(__name__)
 
 MAX_PREVIEW_POINTS = PREVIEW_POINTS
 """The most points one preview holds, whatever the client asks for."""
@@ -153,8 +159,15 @@ def _headers(n: int, total: int, origin: np.ndarray, labels: bool, disp: bool) -
     }
 
 
-def build_preview(storage: Storage, record: JobRecord, which: str, limit: int) -> tuple[bytes, dict[str, str]]:
-    """The encoded preview and its headers, from the cache when possible."""
+def build_preview(
+    storage: Storage,
+    record: JobRecord,
+    which: str,
+    limit: int,
+    job_exists: Callable[[], bool] = lambda: True,
+) -> tuple[bytes, dict[str, str]]:
+    """The encoded preview and its headers, from the cache when possible; ``job_exists``
+    says whether the job's record is still there (a DELETE may run while this builds)."""
     cache = _cache_key(record, which, limit)
     meta_key = cache + ".meta" if cache else None
     if cache and storage.exists(cache) and storage.exists(meta_key):
@@ -174,10 +187,29 @@ def build_preview(storage: Storage, record: JobRecord, which: str, limit: int) -
         preview.labels is not None,
         preview.displacement is not None,
     )
-    if cache:
-        storage.put_bytes(cache, body)
-        storage.put_bytes(meta_key, "\n".join(f"{k}={v}" for k, v in headers.items()).encode())
+    if cache and meta_key:
+        meta = "\n".join(f"{k}={v}" for k, v in headers.items()).encode()
+        write_cache(storage, record.id, {cache: body, meta_key: meta}, job_exists)
     return body, headers
+
+
+def write_cache(storage: Storage, job_id: str, files: dict[str, bytes], job_exists: Callable[[], bool]) -> None:
+    """Cache a preview in the job's folder, never leaving it behind a DELETE.
+
+    DELETE removes the record first and the files after it. So: write only while the record
+    exists, and look again once written; if the record went meanwhile, remove the job's folder
+    here. Either DELETE's removal comes after the write (and takes the cache) or this second
+    look comes after the record's removal (and does). The cache is an optimisation: a write
+    that fails (a full storage) leaves the preview uncached and the answer unchanged."""
+    if not job_exists():
+        return
+    try:
+        for key, data in files.items():
+            storage.put_bytes(key, data)
+    except (OSError, StorageError) as exc:
+        log.warning("job %s: preview not cached (%s)", job_id, exc)
+    if not job_exists():
+        storage.delete_prefix(job_prefix(job_id))
 
 
 @router.get(
@@ -204,7 +236,7 @@ def job_preview(
         raise no_such_job(job_id)
     limit = min(max_points, MAX_PREVIEW_POINTS)
     try:
-        body, headers = build_preview(svc.storage, record, which, limit)
+        body, headers = build_preview(svc.storage, record, which, limit, lambda: svc.records.exists(job_id))
     except FileNotFoundError:
         raise HTTPException(410, "the job's files are gone from storage (was it deleted?)") from None
     except ScanError as exc:

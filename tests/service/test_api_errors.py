@@ -99,3 +99,29 @@ def test_unexpected_server_error_is_a_500_problem_without_a_traceback(service_se
     body = assert_problem(r, 500, "Internal Server Error")
     assert "server log" in body["detail"] and "secret" not in r.text and "Traceback" not in r.text
     assert r.headers["x-content-type-options"] == "nosniff"
+
+
+def test_a_500_carries_the_same_security_headers_as_every_other_answer(service_settings):
+    """A 500 leaves through Starlette's outermost middleware, past the security headers' one:
+    the problem itself must carry them."""
+    from service.app import create_app
+
+    app = create_app(service_settings)
+
+    @app.get("/boom")
+    def boom() -> None:
+        raise RuntimeError("secret internals")
+
+    live = serve_app(service_settings, app)
+    try:
+        with live.client() as c:  # uvicorn closes the connection after a 500: one client each
+            crashed = c.get("/boom")
+        with live.client() as c:
+            missing = c.get("/v1/jobs/no-such-job")
+    finally:
+        stop_app(live)
+    assert_problem(crashed, 500, "Internal Server Error")
+    assert_problem(missing, 404, "Not Found")
+    for header in ("content-security-policy", "referrer-policy", "x-content-type-options"):
+        assert crashed.headers[header] == missing.headers[header], header
+    assert crashed.headers["content-security-policy"] == "default-src 'none'; frame-ancestors 'none'"

@@ -27,8 +27,6 @@ def test_every_error_response_is_documented_as_a_problem(schema):
         for code, response in op["responses"].items():
             if name == "GET /readyz" and code == "503":  # its readiness report
                 assert response["content"]["application/json"]["schema"] == {"$ref": "#/components/schemas/Ready"}
-            elif code == "416":  # Starlette's range answer: empty, with Content-Range
-                assert response["content"] == {"text/plain": {}}, name
             elif code[0] in "45":
                 assert response["content"] == PROBLEM_CONTENT, (name, code)
                 seen += 1

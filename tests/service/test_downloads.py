@@ -85,6 +85,25 @@ def test_range_requests_get_206_with_the_bytes_asked_for(api, budget_job):
         assert past.status_code == 416 and past.headers["content-range"] == f"bytes */{len(whole)}"
 
 
+def test_range_refusals_are_problems_like_every_other_error(api, budget_job):
+    job, _ = budget_job
+    url = f"/v1/jobs/{job['id']}/result"
+    with api.client() as c:
+        size = len(c.get(url).content)
+        past = c.get(url, headers={"Range": f"bytes={size + 5}-"})
+        units = c.get(url, headers={"Range": "items=0-5"})
+        garbled = c.get(url, headers={"Range": "bytes=oops"})
+    assert past.status_code == 416 and past.headers["content-range"] == f"bytes */{size}"
+    assert units.status_code == garbled.status_code == 400
+    for r in (past, units, garbled):
+        assert r.headers["content-type"] == "application/problem+json", r.text
+        assert r.json()["status"] == r.status_code and r.json()["detail"]
+        assert r.headers["content-security-policy"] == "default-src 'none'; frame-ancestors 'none'"
+    assert f"past the end of the file ({size} bytes)" in past.json()["detail"]
+    assert "Only support bytes range" in units.json()["detail"]
+    assert "malformed Range header" in garbled.json()["detail"]
+
+
 def test_if_none_match_with_the_etag_answers_304_without_a_body(api, budget_job):
     job, _ = budget_job
     url = f"/v1/jobs/{job['id']}/result"

@@ -11,15 +11,18 @@ import time
 from collections.abc import Iterator
 
 import pytest
+from redis import Redis
 
 from selfsample.io import write_scan
 from service.cli import main as selfsample_main
 from tests.support import REPO
+from tests.support.api import serve_app, stop_app
 from tests.support.jobs import TINY_JOB
 from tests.support.settings import fast_settings
 from tests.support.shapes import cube_points, write_cube
 from tests.support.waiting import wait_until
-from tests.support.webhook_receiver import Receiver
+from tests.support.webhook_receiver import Listener, Receiver
+from tests.support.workers import WorkerFactory
 
 SECRET = "deployment-webhook-secret-1"
 
@@ -30,6 +33,8 @@ def service_settings(redis_server, tmp_path_factory):
         tmp_path_factory.mktemp("service"),
         redis_server.url,
         webhook_allowed_hosts="127.0.0.1",
+        webhook_allowed_networks="127.0.0.0/8",  # the receiver is on loopback
+        webhook_allowed_ports="1024-65535",  # on a free port
         webhook_secret=SECRET,
         webhook_attempts=3,
         webhook_timeout=3,
@@ -117,6 +122,44 @@ def test_callback_host_not_allowed_is_refused_at_submission_with_the_reason(api,
         assert c.get("/v1/jobs").json()["total"] == total, "no job was created"
 
 
+def test_callback_url_leading_inside_is_refused_at_submission_with_the_reason(redis_server, scan, tmp_path):
+    """An API whose operator allows any host still refuses, at submission, every URL that
+    leads to a non-public address or a port not allowed; the socket behind them hears nothing."""
+    listener = Listener()
+    strict = serve_app(
+        fast_settings(
+            tmp_path,
+            redis_server.url,
+            redis_prefix="strictwebhooks",
+            webhook_allowed_hosts="*",
+            webhook_allowed_ports="80,443,1024-65535",
+            webhook_secret=SECRET,
+        )
+    )
+    port = listener.port
+    refused = {
+        f"http://127.0.0.1:{port}/hook": "'127.0.0.1' is refused: it leads to a loopback address",
+        f"http://2130706433:{port}/hook": "'2130706433' is refused: it leads to a loopback address",
+        f"http://[::ffff:127.0.0.1]:{port}/hook": "'::ffff:127.0.0.1' is refused: it leads to a loopback",
+        f"http://localhost:{port}/hook": "'localhost' is refused: it leads to a loopback address",
+        "http://169.254.169.254/latest/meta-data": "'169.254.169.254' is refused: it leads to a link-local",
+        "http://example.com:22/hook": "port 22 is not one this server calls back",
+    }
+    try:
+        with strict.client() as c:
+            for url, reason in refused.items():
+                r = c.post("/v1/jobs", files={"file": ("cube.ply", scan)}, data={**TINY_JOB, "callback_url": url})
+                assert r.status_code == 422, (url, r.text)
+                assert r.headers["content-type"].startswith("application/problem+json")
+                (error,) = r.json()["errors"]
+                assert error["loc"] == ["body", "callback_url"] and reason in error["msg"], (url, error)
+            assert c.get("/v1/jobs").json()["total"] == 0, "no job was created"
+        assert listener.connections() == 0
+    finally:
+        stop_app(strict)
+        listener.close()
+
+
 def test_submit_with_callback_url_gets_a_notice_the_documented_check_verifies(
     api, workers, scan, receiver, verify, tmp_path, capsys
 ):
@@ -177,3 +220,45 @@ def test_failed_job_is_announced_with_state_failed(api, workers, receiver, tmp_p
     body = json.loads(receiver.posts()[0].body)
     assert body["state"] == "failed" and body["error"] == done["error"] and "k=200" in body["error"]
     assert body["result_url"] is None
+
+
+def test_a_worker_killed_during_the_back_off_leaves_the_notice_to_the_next_worker(
+    api, workers, service_settings, receiver, verify, tmp_path, tmp_path_factory
+):
+    """At least once: the receiver answers 503, the worker (parent and job process) is
+    kill -9'd while it waits to try again; the notice is sent from the outbox in Redis
+    (by the API's drainer or the worker started afterwards), with the same body and
+    delivery id, and only once."""
+    workers.stop_all()  # the module's worker waits 0.3 s between tries: too short to kill in
+    slow = WorkerFactory(
+        service_settings.model_copy(update={"webhook_backoff": 4.0}), tmp_path_factory.mktemp("slow-workers")
+    )
+    receiver.answers = [503]
+    few = write_scan(tmp_path / "few.ply", cube_points(120)).read_bytes()  # fails at once: a cheap job
+    try:
+        first = slow.start()
+        with api.client() as c:
+            job = _submit(c, few, {**TINY_JOB, "points": "200", "k": "200", "callback_url": receiver.url()})
+            wait_until(lambda: len(receiver.posts()) == 1, 60, what="the first try")
+            wait_until(
+                lambda: (c.get(f"/v1/jobs/{job['id']}").json()["webhook"] or {}).get("status") == "retrying",
+                5,
+                what="the first try's record",
+            )
+            first.kill9()  # the notice now lives only in the outbox, which the API and any worker drain
+            slow.start()
+            done = _delivered(c, job["id"], timeout=60)
+            time.sleep(2 * 1.0 + 0.5)  # two more drain turns: nothing else is sent
+    finally:
+        slow.stop_all()
+    assert done["state"] == "failed" and done["webhook"]["status"] == "delivered"
+    assert [a["status_code"] for a in done["webhook"]["attempts"]] == [503, 200]
+    tries = receiver.posts()
+    assert len(tries) == 2, "exactly one notice answered 2xx, after the one answered 503"
+    assert tries[0].body == tries[1].body and json.loads(tries[1].body)["state"] == "failed"
+    ids = {t.headers["X-Selfsample-Delivery"] for t in tries}
+    assert ids == {json.loads(tries[0].body)["delivery_id"]} == {done["webhook"]["delivery_id"]}
+    assert all(verify(SECRET.encode(), t.headers, t.body) for t in tries), "every try is signed"
+    outbox = Redis.from_url(service_settings.redis_url)
+    assert not outbox.exists(f"{service_settings.redis_prefix}:webhook:{job['id']}"), "nothing left in the outbox"
+    assert not outbox.zscore(f"{service_settings.redis_prefix}:webhooks:due", job["id"])

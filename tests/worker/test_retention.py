@@ -231,3 +231,11 @@ def test_gc_command_refuses_bad_settings_with_a_clear_message(gc_settings):
     assert when.returncode == 2 and "not a time" in when.stderr
     off = _gc(gc_settings, SELFSAMPLE_RETENTION_DAYS="0")
     assert off.returncode == 0 and "retention is off" in off.stderr
+
+
+def test_gc_dry_run_creates_no_storage_folder(gc_settings, tmp_path):
+    """A dry run changes nothing: a storage folder that does not exist yet stays absent."""
+    missing = tmp_path / "not-yet" / "jobs"
+    dry = _gc(gc_settings.model_copy(update={"storage_url": str(missing)}), "--dry-run")
+    assert dry.returncode == 0 and "would remove 0 job(s)" in dry.stderr, dry.stderr
+    assert not missing.exists() and not missing.parent.exists()
