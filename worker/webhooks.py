@@ -95,15 +95,15 @@ RETRY_STATUS = frozenset({408, 425, 429})
 # Set the record's webhook field only if the job exists, is terminal and has
 # none yet: the one atomic step that makes a delivery happen once.
 # KEYS: the record. ARGV: the field's JSON.
-_CLAIM = """
+_CLAIM_STEP = """
 if redis.call('EXISTS', KEYS[1]) == 0 then return 0 end
 local state = redis.call('HGET', KEYS[1], 'state')
 if state ~= '"succeeded"' and state ~= '"failed"' and state ~= '"canceled"' then return 0 end
 local current = redis.call('HGET', KEYS[1], 'webhook')
 if current and current ~= 'null' then return 0 end
 redis.call('HSET', KEYS[1], 'webhook', ARGV[1])
-return 1
 """
+_CLAIM = _CLAIM_STEP + "return 1\n"
 
 
 # -- what is sent ------------------------------------------------------------------
@@ -151,17 +151,13 @@ def payload(record: JobRecord, delivery_id: str) -> dict[str, Any]:
 # put the delivery in the outbox, due now.
 # KEYS: the record, the outbox's sorted set, the delivery's hash.
 # ARGV: the field's JSON, the job id, now, the body, the URL, the delivery id.
-_ENQUEUE = """
-if redis.call('EXISTS', KEYS[1]) == 0 then return 0 end
-local state = redis.call('HGET', KEYS[1], 'state')
-if state ~= '"succeeded"' and state ~= '"failed"' and state ~= '"canceled"' then return 0 end
-local current = redis.call('HGET', KEYS[1], 'webhook')
-if current and current ~= 'null' then return 0 end
-redis.call('HSET', KEYS[1], 'webhook', ARGV[1])
-redis.call('HSET', KEYS[3], 'body', ARGV[4], 'url', ARGV[5], 'delivery_id', ARGV[6], 'tries', 0)
+_ENQUEUE = (
+    _CLAIM_STEP
+    + """redis.call('HSET', KEYS[3], 'body', ARGV[4], 'url', ARGV[5], 'delivery_id', ARGV[6], 'tries', 0)
 redis.call('ZADD', KEYS[2], ARGV[3], ARGV[2])
 return 1
 """
+)
 
 # Claim one due delivery: only if it is in the outbox and due, move its score to the lease's
 # end and store the claimer's token. KEYS: the sorted set, the hash. ARGV: job id, now,
