@@ -5,7 +5,7 @@
 #     with apt when neither is present) accepts the file with the defaults,
 #     with .env.example, and with every profile;
 #   * the worker services run exactly the `rq worker` arguments that
-#     tests/support/workers.py (and service/serve.py, when it builds one) starts;
+#     harness/workers.py (and service/serve.py, when it builds one) starts;
 #   * the API runs the `service.app:create_app` factory the API tests serve;
 #   * every variable the file interpolates is documented in .env.example, and
 #     every SELFSAMPLE_* one is a field of worker.settings.Settings;
@@ -87,9 +87,9 @@ def rq_argument_lists(path: Path) -> list[list[str]]:
 
 
 # 1. The worker command: the one the tests start, and `selfsample serve`.
-test_commands = rq_argument_lists(Path("tests/support/workers.py"))
+test_commands = rq_argument_lists(Path("harness/workers.py"))
 if not test_commands:
-    problems.append("tests/support/workers.py starts no `rq worker -c worker.rqconfig ...` command")
+    problems.append("harness/workers.py starts no `rq worker -c worker.rqconfig ...` command")
 serve = Path("service/serve.py")
 serve_commands = rq_argument_lists(serve) if serve.exists() else []
 for name in ("worker", "gpu-worker"):
@@ -97,7 +97,7 @@ for name in ("worker", "gpu-worker"):
     if command[:1] != ["rq"]:
         problems.append(f"{name}: command is not the standard `rq worker`: {command}")
         continue
-    for origin, expected in [("tests/support/workers.py", c) for c in test_commands] + [
+    for origin, expected in [("harness/workers.py", c) for c in test_commands] + [
         ("service/serve.py", c) for c in serve_commands
     ]:
         if command[1:] != expected:
@@ -116,8 +116,8 @@ if not api_command:
     api_command = json.loads(cmd_line.group(1)) if cmd_line else []
 if "service.app:create_app" not in api_command or "--factory" not in api_command:
     problems.append(f"api: does not serve the service.app:create_app factory: {api_command}")
-if "from service.app import create_app" not in Path("tests/support/api.py").read_text():
-    problems.append("tests/support/api.py no longer serves service.app.create_app")
+if "from service.app import create_app" not in Path("harness/api.py").read_text():
+    problems.append("harness/api.py no longer serves service.app.create_app")
 try:
     from service.app import create_app  # noqa: F401  (the factory uvicorn loads)
 except Exception as exc:
@@ -165,5 +165,5 @@ if problems:
     print("compose_check: FAILED", *problems, sep="\n  ", file=sys.stderr)
     sys.exit(1)
 print(f"compose_check: OK: {len(services)} services; workers run `{' '.join(services['worker']['command'])}`, "
-      f"as tests/support/workers.py and service/serve.py start it; api runs `{' '.join(api_command)}`")
+      f"as harness/workers.py and service/serve.py start it; api runs `{' '.join(api_command)}`")
 PY

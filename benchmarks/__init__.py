@@ -5,9 +5,10 @@
   with a known ground truth (``python -m benchmarks.quality``), learning curves;
 * ``benchmarks.reliability``: fuzzing, load and chaos runs behind ``tests/reliability``.
 
-Imports point one way: a benchmark may use ``tests.support`` (the plain
-helpers that start a real stack and make test shapes; it imports neither
-pytest, a conftest nor ``benchmarks``), never a ``conftest``; tests import
+Imports point one way: a benchmark may use ``harness`` (the top-level
+package of plain helpers that start a real stack and make test shapes; it
+imports neither pytest, ``tests`` nor ``benchmarks``), never ``tests`` (a
+``conftest`` included; an import-linter contract holds this); tests import
 benchmarks only to test them (``tests/benchmarks``, and the CI-sized runs and
 hostile corpus of ``tests/reliability``).
 """

@@ -13,7 +13,7 @@ import os
 
 # OpenMP threads that spin while they wait collapse when the CPU is shared
 # (a worker beside the API, Redis, other workers): a training step is many
-# times slower than with passive waiting (the README's "Shared CPUs" figure,
+# times slower than with passive waiting (docs/figures.md, "Shared CPUs",
 # from python -m benchmarks.speed.contention). It must be set before torch
 # loads, and every engine entry point imports this package first. An explicit
 # setting in the environment wins.

@@ -9,8 +9,8 @@ constant, so its derivative is zero almost everywhere).
 :func:`plane_chamfer` is this project's variant for noisy scans (the
 default in sharp and denoise modes): its forward term measures each
 prediction against the plane of its nearest targets, so the loss prefers
-the surface under the noise to a copy of the noise (README, "Departures
-from the paper").
+the surface under the noise to a copy of the noise (docs/method.md,
+"Departures from the paper").
 """
 
 from __future__ import annotations

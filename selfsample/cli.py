@@ -30,37 +30,53 @@ if TYPE_CHECKING:
 
 
 # ---- consolidate ---------------------------------------------------------
-def _progress_bar(total: int) -> tuple[Any, Callable[[ProgressEvent], None]]:
-    from tqdm import tqdm
+class _StepBars:
+    """One tqdm bar per step (reading, outliers, labels, training, ...), each
+    filled to the share of its own limit, so no step freezes the display:
+    training's share is the larger of its time and iteration shares, with
+    the iteration, loss, novelty and time left beside it."""
 
-    # tqdm's own ETA would assume every iteration up to max_iterations runs;
-    # the engine's estimate also knows the time budget, so show that.
-    bar = tqdm(
-        total=total,
-        unit="it",
-        dynamic_ncols=True,
-        file=sys.stderr,
-        bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} [{elapsed}, {rate_fmt}{postfix}]",
-    )
+    def __init__(self) -> None:
+        self.bar: Any = None
+        self.step: str | None = None
 
-    def on_event(ev: ProgressEvent) -> None:
-        if ev.stage.value == "training":
-            bar.total = ev.max_iterations
-            bar.n = ev.iteration
-            post: dict[str, Any] = {}
-            if ev.loss is not None:
-                post["loss"] = f"{ev.loss:.2e}"
-            if ev.novelty is not None:
-                post["novelty"] = f"{ev.novelty:.3f}"
-            if ev.remaining is not None:
-                post["left"] = f"{ev.remaining:.0f}s"
-            bar.set_postfix(post, refresh=False)
-            bar.refresh()
-        elif ev.stage.value == "synthesising":
-            bar.set_description("synthesising")
-            bar.refresh()
+    def __call__(self, ev: ProgressEvent) -> None:
+        from tqdm import tqdm
 
-    return bar, on_event
+        if ev.step is None or ev.step_fraction is None:
+            return
+        if ev.step.value != self.step:
+            self.close()
+            self.step = ev.step.value
+            self.bar = tqdm(
+                total=100,
+                desc=f"{self.step:<11}",
+                unit="%",
+                dynamic_ncols=True,
+                file=sys.stderr,
+                bar_format="{desc} {percentage:3.0f}%|{bar}| [{elapsed}{postfix}]",
+            )
+        self.bar.n = round(100 * ev.step_fraction, 1)
+        self.bar.set_postfix(self._postfix(ev), refresh=False)
+        self.bar.refresh()
+
+    @staticmethod
+    def _postfix(ev: ProgressEvent) -> dict[str, str]:
+        if ev.step is None or ev.step.value != "training":
+            return {"": ev.message} if ev.message else {}
+        post = {"it": f"{ev.iteration}"}
+        if ev.loss is not None:
+            post["loss"] = f"{ev.loss:.2e}"
+        if ev.novelty is not None:
+            post["novelty"] = f"{ev.novelty:.3f}"
+        if ev.remaining is not None:
+            post["left"] = f"{ev.remaining:.0f}s"
+        return post
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
 
 
 def _stop_on_sigint() -> Callable[[], bool]:
@@ -78,24 +94,27 @@ def _stop_on_sigint() -> Callable[[], bool]:
 
 
 def cmd_consolidate(args: argparse.Namespace) -> int:
-    from selfsample.events import JobCanceled
-    from selfsample.io import read_scan, scan_format, write_scan
+    from selfsample.events import JobCanceled, Step, step_event
+    from selfsample.io import output_format, read_scan, write_scan
     from selfsample.pipeline import consolidate
 
     params = job_params_or_fail(args)
-    scan_format(args.output)  # unknown extension: fail before training
+    output_format(args.output)  # unknown or read-only extension: fail before training
     check_writable(Path(args.output))  # so does a folder that is missing or read-only
-    cloud = read_scan(args.input)
-    bar, on_event = _progress_bar(params.max_iterations)
+    bars = _StepBars()
     started = time.monotonic()
+    cloud = read_scan(args.input)  # before any bar: a bad file's error is the only line
+    bars(step_event(Step.reading, 1.0, f"{len(cloud.points):,} points"))
     try:
-        result = consolidate(cloud, params, on_event=on_event, should_stop=_stop_on_sigint())
+        result = consolidate(cloud, params, on_event=bars, should_stop=_stop_on_sigint())
     except JobCanceled:
-        bar.close()
+        bars.close()
         print("selfsample: canceled; no output written", file=sys.stderr)
         return 130
-    bar.close()
+    bars(step_event(Step.writing, 0.0, str(args.output)))
     write_scan(args.output, result.points, result.normals, ascii=args.ascii)
+    bars(step_event(Step.writing, 1.0, str(args.output)))
+    bars.close()
     print(
         f"stop reason: {result.stop_reason.value}; iterations: {result.iterations}; "
         f"training: {result.train_seconds:.1f} s; total: {time.monotonic() - started:.1f} s; "
@@ -144,7 +163,9 @@ def root_parser() -> tuple[argparse.ArgumentParser, Any]:
 def add_engine_commands(sub: Any) -> None:
     """``consolidate`` and ``labels``."""
     p = sub.add_parser("consolidate", help="train on one scan and write the consolidated cloud")
-    p.add_argument("input", help="input scan (.ply, .xyz, .txt, .pts, .csv)")
+    p.add_argument(
+        "input", help="input scan (.ply, .xyz, .txt, .pts, .csv, .las, .laz, .e57, .obj, .off; detected from content)"
+    )
     p.add_argument("-o", "--output", required=True, help="output file; .ply or .xyz picks the format")
     p.add_argument("--ascii", action="store_true", help="write ascii PLY instead of binary")
     add_job_options(p, exclude=frozenset({"label", "callback_url"}))  # service-only parameters

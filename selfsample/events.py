@@ -15,10 +15,43 @@ from typing import Any
 
 
 class Stage(str, Enum):
-    preparing = "preparing"  # reading, normalising, labelling
+    """The job's coarse state: one per job state a record can show."""
+
+    preparing = "preparing"  # reading, normalising, outliers, labelling
     training = "training"
-    synthesising = "synthesising"
+    synthesising = "synthesising"  # synthesis, post-filter, orientation, writing
     done = "done"
+
+
+class Step(str, Enum):
+    """One unit of work with a limit of its own, so a bar can show its share.
+
+    Each step reports ``step_fraction`` from 0 to 1 as it goes (and never
+    stays silent for long: the slow ones report per chunk or per tile), so
+    no stage freezes a progress bar on a large scan.
+    """
+
+    reading = "reading"
+    outliers = "outliers"
+    labels = "labels"
+    training = "training"
+    synthesis = "synthesis"
+    post_filter = "post_filter"
+    orientation = "orientation"
+    writing = "writing"
+
+
+#: The coarse stage each step belongs to.
+STEP_STAGE = {
+    Step.reading: Stage.preparing,
+    Step.outliers: Stage.preparing,
+    Step.labels: Stage.preparing,
+    Step.training: Stage.training,
+    Step.synthesis: Stage.synthesising,
+    Step.post_filter: Stage.synthesising,
+    Step.orientation: Stage.synthesising,
+    Step.writing: Stage.synthesising,
+}
 
 
 class StopReason(str, Enum):
@@ -43,10 +76,13 @@ class ProgressEvent:
     message: str | None = None
     time_budget: float | None = None  # seconds of training at most
     fraction: float | None = None  # share of training done, 0..1 (see training_progress)
+    step: Step | None = None  # the unit of work under way
+    step_fraction: float | None = None  # share of that step done, 0..1
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["stage"] = self.stage.value
+        d["step"] = self.step.value if self.step else None
         d["stop_reason"] = self.stop_reason.value if self.stop_reason else None
         return d
 
@@ -79,6 +115,19 @@ def training_progress(
 
 ProgressCallback = Callable[[ProgressEvent], None]
 StopRequest = Callable[[], bool]
+#: How the engine's stages report inside a step: ``report(step, share done)``.
+StepReport = Callable[[Step, float], None]
+
+
+def step_event(step: Step, share: float, message: str | None = None, **fields: Any) -> ProgressEvent:
+    """An event for ``share`` (0..1) of ``step`` done, in the step's stage."""
+    return ProgressEvent(
+        stage=STEP_STAGE[step], step=step, step_fraction=min(max(share, 0.0), 1.0), message=message, **fields
+    )
+
+
+def no_report(step: Step, share: float) -> None:
+    """A StepReport that reports nowhere."""
 
 
 class JobCanceled(Exception):

@@ -20,7 +20,7 @@ Deviations from the reference code, and why:
   shape's edges and sparse regions are.
 * The first level keeps every point (see ``NetworkSpec``); the reference's
   widths are kept for levels 2-4, whose point counts shrink by 4 each, so
-  an iteration stays cheap on two CPU cores (see the README's figures).
+  an iteration stays cheap on two CPU cores (see docs/figures.md).
 """
 
 from __future__ import annotations
@@ -43,7 +43,7 @@ class LevelSpec:
     mlp: tuple[int, ...]
     # MLP layers evaluated per (centre, neighbour) pair; the rest run per
     # centre after the max-pool. 2 of 3: 1.4x fewer flops than PointNet++'s
-    # all-pairs MLP, same quality on the learning curves (README, "Figures").
+    # all-pairs MLP, same quality on the learning curves (docs/figures.md).
     pair_layers: int = 2
 
 

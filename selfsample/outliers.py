@@ -40,6 +40,8 @@ GLOBAL_RATIO = 8.0
 #: Never remove more than this share: a cloud where "most points are
 #: outliers" is a cloud the test does not understand, not a cloud to empty.
 MAX_SHARE = 0.2
+#: Points per neighbour query: bounded memory on a scan of millions.
+CHUNK = 65_536
 
 
 def outlier_ratio(points: np.ndarray, k: int = K) -> np.ndarray:
@@ -47,9 +49,18 @@ def outlier_ratio(points: np.ndarray, k: int = K) -> np.ndarray:
     over the median of its neighbours') and its global ratio (over the
     cloud's median) scaled so that ``GLOBAL_RATIO`` maps to ``MAX_RATIO``."""
     k = min(k, len(points) - 1)
-    dist, idx = cKDTree(points).query(points, k=k + 1, workers=-1)
-    mean_d = dist[:, 1:].mean(axis=1)
-    local = mean_d / np.maximum(np.median(mean_d[idx[:, 1:]], axis=1), 1e-12)
+    tree = cKDTree(points)
+    n = len(points)
+    mean_d = np.empty(n)
+    idx = np.empty((n, k), dtype=np.int32)  # a scan's neighbour lists, at a quarter of a query's memory
+    for start in range(0, n, CHUNK):
+        dist, nb = tree.query(points[start : start + CHUNK], k=k + 1, workers=-1)
+        mean_d[start : start + CHUNK] = dist[:, 1:].mean(axis=1)
+        idx[start : start + CHUNK] = nb[:, 1:]
+    local = np.empty(n)
+    for start in range(0, n, CHUNK):
+        local[start : start + CHUNK] = np.median(mean_d[idx[start : start + CHUNK]], axis=1)
+    local = mean_d / np.maximum(local, 1e-12)
     overall = mean_d / max(float(np.median(mean_d)), 1e-12) * (MAX_RATIO / GLOBAL_RATIO)
     return np.maximum(local, overall)
 

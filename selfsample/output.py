@@ -11,8 +11,6 @@ where the network erred.
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import numpy as np
 import torch
 
@@ -20,10 +18,11 @@ from selfsample.creases import project_to_creases, scan_has_crease
 from selfsample.emphasis import OVERSAMPLE as EDGE_OVERSAMPLE
 from selfsample.emphasis import edge_weighted_subset
 from selfsample.evenness import even_subset
+from selfsample.events import Step, StepReport, no_report
 from selfsample.labels import estimate_normals, label_points
 from selfsample.orient import orient_normals
 from selfsample.outliers import drop_outliers
-from selfsample.params import JobParams, Mode
+from selfsample.params import JobParams, Mode, ResolvedParams
 from selfsample.postfilter import bilateral_filter
 from selfsample.preparation import Prepared
 from selfsample.strays import keep_supported
@@ -32,6 +31,11 @@ from selfsample.synthesis import synthesise
 NORMAL_K = 16
 STRAY_MARGIN = 0.03  # synthesise this much more, so outliers and strays can go
 EVEN_OVERSAMPLE = 5.0  # even_density synthesises this many times the points asked for
+# Shares of the post-filter step's progress: outliers and strays, then the
+# bilateral filter, the labels and crease test, the crease projection
+# (roughly their times on a 400k-point output).
+STRAYS_SHARE = 0.15
+POST_PARTS = (0.55, 0.15, 0.15)
 
 
 def synthesise_output(
@@ -42,7 +46,7 @@ def synthesise_output(
     autocast: bool = False,
     input_points: np.ndarray | None = None,
     input_normals: np.ndarray | None = None,
-    on_chunk: Callable[[int, int], None] | None = None,
+    report: StepReport = no_report,
 ) -> tuple[np.ndarray, np.ndarray]:
     """``n_out`` consolidated points (input coordinates) and their normals,
     oriented outward (:mod:`selfsample.orient`: by the input's own
@@ -51,6 +55,7 @@ def synthesise_output(
     synthesise -> drop outliers and strays -> even out the density (sparse
     mode) -> bilateral post-filter -> back to the input's frame (+ the
     input's inliers, given as ``input_points``, when include_input).
+    ``report`` hears the synthesis, post-filter and orientation steps.
     """
     p = prep.params
     n_new = max(n_out - len(prep.unit), 0) if p.include_input else n_out
@@ -61,8 +66,15 @@ def synthesise_output(
     new = np.empty((0, 3))
     if n_new > 0:
         new = synthesise(
-            model, prep.unit, n_make, prep.synthesis_sampler(rng), prep.device, autocast=autocast, on_chunk=on_chunk
+            model,
+            prep.unit,
+            n_make,
+            prep.synthesis_sampler(rng),
+            prep.device,
+            autocast=autocast,
+            on_chunk=lambda done, total: report(Step.synthesis, done / total),
         )
+        report(Step.post_filter, 0.0)
         if p.remove_outliers:
             # The same test as on the input: what G made of an outlier the
             # input test missed is as isolated in the output as it was there.
@@ -73,9 +85,10 @@ def synthesise_output(
             new = new[rng.choice(len(new), size=n_even, replace=False)]
         if p.even_density:
             new = even_subset(new, n_new, rng)
-        elif (weight := p.edge_weight or 1.0) > 1:  # resolved params always carry it
-            new = edge_weighted_subset(new, n_new, weight, p.k, rng)
-    new, normals = post_filter_output(new, p, prep.unit)
+        elif (weight := ResolvedParams.of(p).edge_weight) > 1:
+            new = edge_weighted_subset(new, n_new, weight, ResolvedParams.of(p).k, rng)
+        report(Step.post_filter, STRAYS_SHARE)
+    new, normals = post_filter_output(new, p, prep.unit, report)
     # The input joins in its own coordinates, so included points are exact.
     parts = [prep.frame.from_unit(new)]
     if p.include_input and input_points is not None:
@@ -85,10 +98,13 @@ def synthesise_output(
     if len(points) > n_out:
         points = points[rng.choice(len(points), size=n_out, replace=False)]
         normals = None
+    report(Step.orientation, 0.0)
     if normals is None:
         normals = estimate_normals(points, min(NORMAL_K, len(points) - 1))
+        report(Step.orientation, 0.5)
     reference = input_points if input_normals is not None else None
     normals = orient_normals(points, normals, reference, input_normals, seed=p.seed)
+    report(Step.orientation, 1.0)
     return points, normals.astype(np.float32)
 
 
@@ -100,7 +116,7 @@ def _oversample(p: JobParams) -> float:
 
 
 def post_filter_output(
-    points: np.ndarray, p: JobParams, scan: np.ndarray | None = None
+    points: np.ndarray, p: JobParams, scan: np.ndarray | None = None, report: StepReport = no_report
 ) -> tuple[np.ndarray, np.ndarray | None]:
     """The bilateral post-filter (the paper's last step), or with
     ``bilateral_flat`` only for the points whose sharp labels say flat: the
@@ -113,18 +129,35 @@ def post_filter_output(
     and the sharp-labelled points elsewhere (fillets, bores, freeform faces)
     are filtered like the flat ones. Normals come back where the filter computed them and
     no point moved after it, else None."""
-    if p.post_filter == "none" or len(points) == 0:
+    r = ResolvedParams.of(p)
+    if r.post_filter == "none" or len(points) == 0:
+        report(Step.post_filter, 1.0)
         return points, None
-    smooth, normals = bilateral_filter(points, p.post_filter_passes)
-    if p.post_filter == "bilateral":
+    smooth, normals = bilateral_filter(
+        points, r.post_filter_passes, on_tile=lambda done, total: report(Step.post_filter, _share(done / total, 0))
+    )
+    if r.post_filter == "bilateral":
+        report(Step.post_filter, 1.0)
         return smooth, normals
-    edges = label_points(points, Mode.sharp, p.k)
-    if p.post_filter == "bilateral_flat":
+    edges = label_points(points, Mode.sharp, r.k)
+    report(Step.post_filter, _share(0.0, 1))
+    if r.post_filter == "bilateral_flat":
+        report(Step.post_filter, 1.0)
         return np.where(edges[:, None], points, smooth), normals
     if scan is not None and edges.any():
         # Sharp-labelled points where the scan shows a fillet, a bore or a freeform
         # face rather than a crease are smoothed like the flat ones.
         edges[edges] = scan_has_crease(scan, points[edges])
+    report(Step.post_filter, _share(0.0, 2))
     mixed = np.where(edges[:, None], points, smooth)
     # crease: the moved points' normals would be the blurred ones; re-estimated downstream.
-    return project_to_creases(mixed, edges)[0], None
+    moved = project_to_creases(mixed, edges)[0]
+    report(Step.post_filter, 1.0)
+    return moved, None
+
+
+def _share(within: float, part: int) -> float:
+    """Share of the post-filter step done, ``within`` its ``part``-th part
+    (after the strays: bilateral filter, labels and crease test, projection)."""
+    start = STRAYS_SHARE + sum(POST_PARTS[:part])
+    return start + within * POST_PARTS[part]

@@ -8,16 +8,16 @@ stored job record still shows what the client actually asked for.
 Where the defaults come from (see ``../shared/reference/NOTES.md``):
 
 * sharp: the lamp demo (curvature labels, k=40, p_S = 0.2), but p_T = 0.6
-  rather than its 0.85 (measured on the learning curves: README, "Departures
-  from the paper").
+  rather than its 0.85 (measured on the learning curves: docs/method.md,
+  "Departures from the paper").
 * sparse: the candle demo (density labels, k=10, p_S = 0.1); p_T is, unless
   given, the positives' share of the surface area, capped at the demo's 0.9
-  (see :func:`selfsample.pipeline.sparse_target_share`).
+  (see :func:`selfsample.preparation.sparse_target_share`).
 * denoise: the noised-camera demo (random disjoint subsets, k=40).
 
 Learning rates, subset sizes and batch sizes are scaled for the CPU-first
 network in :mod:`selfsample.network` and were tuned with the benchmarks in
-``benchmarks/`` (see the README's figures), not copied from the demos. The
+``benchmarks/`` (see docs/figures.md), not copied from the demos. The
 post-processing defaults (outlier removal, the crease post-filter in sharp
 and denoise modes, density evening in sparse mode, the plane Chamfer loss in
 the noisy modes and plain distances in sparse mode, sharp mode's doubled
@@ -118,7 +118,7 @@ class JobParams(BaseModel):
         None,
         ge=1,
         le=20_000_000,
-        description="points in the output; default: 4x the input",
+        description="points in the output; default: 4x the input up to 1,000,000, and never fewer than the input",
     )
     time_budget: float = Field(300.0, gt=0, le=7 * 24 * 3600, description="wall-clock seconds of training at most")
     max_iterations: int = Field(20_000, ge=1, le=10_000_000, description="training iterations at most")
@@ -253,7 +253,9 @@ class JobParams(BaseModel):
 
     def resolved(self) -> JobParams:
         """A copy with every per-mode default filled in (subset_size/points stay
-        input-dependent and are resolved by :func:`resolve_sizes`)."""
+        input-dependent and are resolved by :func:`resolve_sizes`). The copy's
+        filled-in fields still read as optional: :meth:`ResolvedParams.of`
+        gives them typed as set."""
         d = MODE_DEFAULTS[self.mode]
         return self.model_copy(
             update={
@@ -285,6 +287,36 @@ class JobParams(BaseModel):
         even = self.even_density if self.even_density is not None else (d.even_density and not weighted)
         weight = self.edge_weight if self.edge_weight is not None else (1.0 if even else d.edge_weight)
         return {"even_density": even, "edge_weight": weight}
+
+
+class ResolvedParams(BaseModel):
+    """The fields :meth:`JobParams.resolved` fills in, typed as set.
+
+    JobParams keeps them optional (an empty field means "the mode's
+    default", and the stored job shows what the client asked for); code
+    that reads them from a resolved copy reads them through this view.
+    """
+
+    model_config = ConfigDict(frozen=True)
+
+    k: int
+    p_target: float
+    p_source: float
+    lr: float
+    batch_size: int
+    min_iterations: int
+    chamfer: ChamferKind
+    post_filter: PostFilter
+    post_filter_passes: int
+    edge_weight: float
+    synthesis_factor: float
+    even_density: bool
+
+    @classmethod
+    def of(cls, params: JobParams) -> ResolvedParams:
+        """The filled-in fields of ``params``, which must come from
+        :meth:`JobParams.resolved` (a field still empty raises ValueError)."""
+        return cls.model_validate(params, from_attributes=True)
 
 
 def default_subset_size(n_points: int, cap: int = 2048) -> int:
@@ -334,6 +366,13 @@ def default_patch_size(subset_size: int, target_size: int) -> int:
     return int(PATCH_FACTOR * (subset_size + target_size))
 
 
+#: The default output stops growing at 4x the input here (unless the input is larger).
+DENSE_OUTPUT = 1_000_000
+
+
 def default_output_points(n_points: int) -> int:
-    """The output is 4x denser than the input unless a client says otherwise."""
-    return 4 * n_points
+    """4x the input, the paper's upsampling, for the scans that need it; a
+    scan of 250k points or more is already dense enough that more points
+    add memory and time, not detail (the output's points each sit at the
+    scan's spacing or finer: a 5M-point scan gets 5M, not 20M)."""
+    return max(n_points, min(4 * n_points, DENSE_OUTPUT))

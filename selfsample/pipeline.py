@@ -17,16 +17,25 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, TypedDict
 
 import numpy as np
 import torch
 
-from selfsample.events import JobCanceled, ProgressCallback, ProgressEvent, Stage, StopReason, StopRequest
+from selfsample.events import (
+    JobCanceled,
+    ProgressCallback,
+    ProgressEvent,
+    Stage,
+    Step,
+    StopReason,
+    StopRequest,
+    step_event,
+)
 from selfsample.io import PointCloud
 from selfsample.network import NetworkSpec
 from selfsample.output import post_filter_output, synthesise_output
-from selfsample.params import JobParams, default_output_points
+from selfsample.params import JobParams, ResolvedParams, default_output_points
 from selfsample.preparation import Prepared, label_cloud, prepare
 from selfsample.train import TrainConfig, Trainer, TrainOutcome
 
@@ -54,7 +63,14 @@ def _cpu_has_bf16() -> bool:
         return False
 
 
-CPU_BF16 = _cpu_has_bf16()  # bf16 autocast on CPU (README, "Figures": 1.45x, quality unchanged)
+CPU_BF16 = _cpu_has_bf16()  # bf16 autocast on CPU (docs/figures.md: faster, quality unchanged)
+
+
+class TrainingLimits(TypedDict):
+    """The caps every progress event before training carries."""
+
+    max_iterations: int
+    time_budget: float
 
 
 @dataclass
@@ -85,21 +101,22 @@ def train_config(
     patch_size: int = 0,
 ) -> TrainConfig:
     """TrainConfig from resolved JobParams."""
+    r = ResolvedParams.of(p)
     return TrainConfig(
         subset_size=subset_size,
         target_size=target_size,
         patch_size=patch_size,
-        batch_size=p.batch_size,
-        lr=p.lr,
+        batch_size=r.batch_size,
+        lr=r.lr,
         lr_schedule=p.lr_schedule,
-        loss=p.chamfer,
+        loss=r.chamfer,
         max_iterations=p.max_iterations,
-        min_iterations=p.min_iterations,
+        min_iterations=r.min_iterations,
         time_budget=p.time_budget,
         eval_interval=p.eval_interval,
         patience=p.patience,
-        p_target=p.p_target,
-        p_source=p.p_source,
+        p_target=r.p_target,
+        p_source=r.p_source,
         seed=p.seed,
         autocast=None if device is None else default_autocast(device),
         spec=network_spec(),
@@ -114,7 +131,7 @@ def network_spec() -> NetworkSpec:
 
 
 def default_autocast(device: torch.device) -> bool:
-    """bf16 autocast where it measured as fast and as good as fp32 (README, "Figures")."""
+    """bf16 autocast where it measured as fast and as good as fp32 (docs/figures.md)."""
     return device.type == "cuda" or CPU_BF16
 
 
@@ -143,16 +160,9 @@ def consolidate(
     """
     emit = on_event or (lambda ev: None)
     p = params.resolved()
-    emit(
-        ProgressEvent(
-            stage=Stage.preparing,
-            max_iterations=p.max_iterations,
-            message="labelling points",
-            time_budget=p.time_budget,
-            fraction=0.0,
-        )
-    )
-    prep = prepare(cloud, params)
+    limits = TrainingLimits(max_iterations=p.max_iterations, time_budget=p.time_budget)
+    emit(step_event(Step.outliers, 0.0, "labelling points", fraction=0.0, **limits))
+    prep = prepare(cloud, params, lambda step, share: emit(step_event(step, share, fraction=0.0, **limits)))
     p = prep.params
     trainer = make_trainer(prep)
     outcome = trainer.run(emit, should_stop, checkpoint_path, checkpoint_every)
@@ -160,7 +170,6 @@ def consolidate(
         raise JobCanceled("training was canceled")
 
     n_out = p.points or default_output_points(len(cloud.points))
-    emit(_synth_event(outcome, 0, n_out))
     points, normals = synthesise_output(
         prep,
         outcome.model,
@@ -168,7 +177,7 @@ def consolidate(
         autocast=trainer.use_autocast,
         input_points=np.asarray(cloud.points)[prep.inliers],
         input_normals=None if cloud.normals is None else np.asarray(cloud.normals)[prep.inliers],
-        on_chunk=lambda done, total: emit(_synth_event(outcome, done, total)),
+        report=lambda step, share: emit(_after_training(outcome, step, share, n_out)),
     )
     emit(
         ProgressEvent(
@@ -180,6 +189,8 @@ def consolidate(
             stop_reason=outcome.stop_reason,
             time_budget=p.time_budget,
             fraction=1.0,
+            step=Step.orientation,
+            step_fraction=1.0,
         )
     )
     return ConsolidationResult(
@@ -202,13 +213,16 @@ def consolidate(
     )
 
 
-def _synth_event(outcome: TrainOutcome, done: int, total: int) -> ProgressEvent:
-    return ProgressEvent(
-        stage=Stage.synthesising,
+def _after_training(outcome: TrainOutcome, step: Step, share: float, n_out: int) -> ProgressEvent:
+    """A step after training, carrying how training ended."""
+    message = f"{round(share * n_out):,} / {n_out:,} points" if step is Step.synthesis else None
+    return step_event(
+        step,
+        share,
+        message,
         iteration=outcome.iterations,
         max_iterations=outcome.iterations,
         elapsed=outcome.seconds,
         stop_reason=outcome.stop_reason,
-        message=f"{done}/{total} points",
-        fraction=1.0,  # of training: synthesis follows a finished training
+        fraction=1.0,  # of training: these steps follow a finished training
     )

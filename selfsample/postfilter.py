@@ -12,12 +12,19 @@ is that step, through CGAL's ``bilateral_smooth_point_set`` (Huang et al.
 CGAL's jet normals oriented over a minimum spanning tree, which it needs.
 
 It also returns the normals CGAL computed and oriented, so a filtered
-result carries consistently oriented normals.
+result carries consistently oriented normals (within a tile: a large cloud
+is filtered tile by tile, :mod:`selfsample.tiles`, and its normals are
+oriented again downstream).
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
+from scipy.spatial import cKDTree
+
+from selfsample import tiles as tiling
 
 #: Neighbours of the jet normal fit and of the orientation tree (CGAL's examples).
 NORMAL_K = 24
@@ -27,29 +34,68 @@ BILATERAL_K = 60
 SHARPNESS_ANGLE = 25.0
 
 
-def bilateral_filter(points: np.ndarray, passes: int) -> tuple[np.ndarray, np.ndarray]:
-    """(N, 3) points -> (N, 3) filtered points and (N, 3) oriented unit normals.
+def bilateral_filter(
+    points: np.ndarray, passes: int, on_tile: Callable[[int, int], None] | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 3) points -> (N, 3) filtered points and (N, 3) unit normals.
 
     The order and the number of points are kept. ``passes`` = 0 still
-    estimates the normals.
+    estimates the normals. A tile's halo reaches one projection
+    neighbourhood per pass and two more for the normals its neighbours
+    need, so a tile's rim sees what the whole cloud would show it.
     """
-    from CGAL import CGAL_Point_set_processing_3 as psp
-    from CGAL.CGAL_Point_set_3 import Point_set_3
-
     if passes < 0:
         raise ValueError("passes must not be negative")
     pts = np.ascontiguousarray(points, dtype=np.float64)
+    # CGAL sizes its projection's sphere from the whole cloud it is given;
+    # every tile gets the whole cloud's, so tiles filter alike. Within the
+    # sphere CGAL takes up to k points in its own tree's order, so a point's
+    # result is never exactly the whole cloud's (nor a shuffled cloud's).
+    radius = neighbour_radius(pts) if len(pts) > tiling.TILE_POINTS else 0.0
+    rows = tiling.map_tiles(
+        pts, lambda tile: np.hstack(_filter_cloud(tile, passes, radius)), BILATERAL_K, passes + 2, on_tile=on_tile
+    )
+    return rows[:, :3], rows[:, 3:]
+
+
+def neighbour_radius(points: np.ndarray, k: int = BILATERAL_K) -> float:
+    """CGAL's rule for the projection radius: 0.95 of the largest distance
+    from a point to its ``k``-th neighbour."""
+    if len(points) <= k:
+        return 0.0
+    tree = cKDTree(points, balanced_tree=False, compact_nodes=False)
+    far = 0.0
+    for start in range(0, len(points), tiling.QUERY_CHUNK):
+        dist = tree.query(points[start : start + tiling.QUERY_CHUNK], k=[k + 1], workers=-1)[0]
+        far = max(far, float(dist.max()))
+    return 0.95 * far
+
+
+def _filter_cloud(pts: np.ndarray, passes: int, radius: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """CGAL's normals, orientation and ``passes`` bilateral projections on one
+    cloud (``radius`` 0: CGAL sizes it from the cloud)."""
+    from CGAL import CGAL_Point_set_processing_3 as psp
+    from CGAL.CGAL_Point_set_3 import Point_set_3
+
     if len(pts) <= NORMAL_K:
         return pts.copy(), np.zeros_like(pts)
     ps = Point_set_3()
     ps.insert_range(pts.ravel())
     ps.add_normal_map()
+    # The orientation tree moves the points it cannot orient to the end of
+    # the set: each row carries its input position, to be put back there.
+    position = ps.add_int_map("position")
+    for i in range(len(pts)):
+        position.set(i, i)
     psp.jet_estimate_normals(ps, NORMAL_K)
     psp.mst_orient_normals(ps, NORMAL_K)  # marks unorientable points removed ...
     ps.cancel_removals()  # ... which keep their (unoriented) normal here
     for _ in range(passes):
-        psp.bilateral_smooth_point_set(ps, BILATERAL_K, 0.0, SHARPNESS_ANGLE)
-    out = np.array([(p.x(), p.y(), p.z()) for p in ps.points()], dtype=np.float64).reshape(-1, 3)
-    normals = np.array([(n.x(), n.y(), n.z()) for n in ps.normals()], dtype=np.float64).reshape(-1, 3)
+        psp.bilateral_smooth_point_set(ps, BILATERAL_K, radius, SHARPNESS_ANGLE)
+    order = np.array([position.get(i) for i in ps.indices()], dtype=np.int64)
+    out = np.empty_like(pts)
+    normals = np.empty_like(pts)
+    out[order] = np.array([(p.x(), p.y(), p.z()) for p in ps.points()], dtype=np.float64).reshape(-1, 3)
+    normals[order] = np.array([(n.x(), n.y(), n.z()) for n in ps.normals()], dtype=np.float64).reshape(-1, 3)
     norm = np.linalg.norm(normals, axis=1, keepdims=True)
     return out, normals / np.maximum(norm, 1e-12)

@@ -14,11 +14,19 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from selfsample.events import Step, StepReport, no_report
 from selfsample.frame import Frame, fit_frame
 from selfsample.io import PointCloud
 from selfsample.labels import density, label_points
 from selfsample.outliers import inlier_mask
-from selfsample.params import JobParams, Mode, default_patch_size, default_subset_size, default_target_size
+from selfsample.params import (
+    JobParams,
+    Mode,
+    ResolvedParams,
+    default_patch_size,
+    default_subset_size,
+    default_target_size,
+)
 from selfsample.patches import make_sampler
 from selfsample.sampling import Sampler
 from selfsample.train import pick_device
@@ -54,13 +62,13 @@ class Prepared:
 
     def sampler(self, rng: np.random.Generator) -> Sampler:
         """A sampler built like the training one."""
-        p = self.params
+        r = ResolvedParams.of(self.params)
         return make_sampler(
             self.unit,
             self.labels if self.balanced else None,
             self.subset_size,
-            p.p_target,
-            p.p_source,
+            r.p_target,
+            r.p_source,
             rng,
             patch_size=self.patch_size,
             target_size=self.target_size,
@@ -71,7 +79,7 @@ class Prepared:
         of positives), ``synthesis_factor`` times as large (at most half the
         input, or the whole of a patch). G's neighbourhoods are scaled to their mean spacing, so a
         denser subset shows it the same shapes at a finer resolution: in
-        sharp mode twice the points measured better at the edges (README,
+        sharp mode twice the points measured better at the edges (docs/method.md,
         "Departures from the paper"); where denoising is the point,
         training's size averages more noise away.
 
@@ -96,11 +104,18 @@ class Prepared:
         return make_sampler(self.unit, labels, m, 0.0, share, rng, patch_size=self.patch_size, target_size=0)
 
 
-def inliers_and_labels(unit: np.ndarray, p: JobParams) -> tuple[np.ndarray, np.ndarray]:
+def inliers_and_labels(unit: np.ndarray, p: JobParams, report: StepReport = no_report) -> tuple[np.ndarray, np.ndarray]:
     """(n,) inlier mask of the unit-frame input, and the inliers' labels."""
+    report(Step.outliers, 0.0)
     inliers = inlier_mask(unit) if p.remove_outliers else np.ones(len(unit), dtype=bool)
+    report(Step.outliers, 1.0)
+    report(Step.labels, 0.0)
     n = int(inliers.sum())
-    labels = np.zeros(n, dtype=bool) if p.mode is Mode.denoise else label_points(unit[inliers], p.mode, p.k, p.seed)
+    if p.mode is Mode.denoise:
+        labels = np.zeros(n, dtype=bool)
+    else:
+        labels = label_points(unit[inliers], p.mode, ResolvedParams.of(p).k, p.seed)
+    report(Step.labels, 1.0)
     return inliers, labels
 
 
@@ -148,19 +163,20 @@ def resolve_target_size(params: JobParams, n_points: int, subset_size: int, n_po
     return default_target_size(n_points, subset_size, n_positives or 0, p_target, params.p_source or 0.0)
 
 
-def prepare(cloud: PointCloud, params: JobParams) -> Prepared:
+def prepare(cloud: PointCloud, params: JobParams, report: StepReport = no_report) -> Prepared:
     """Frame, outliers, labels and subset sizes: the work before training."""
     p = params.resolved()
     device = pick_device(p.device)
     frame = fit_frame(cloud.points)
     unit_all = frame.to_unit(cloud.points)
-    inliers, labels = inliers_and_labels(unit_all, p)
+    inliers, labels = inliers_and_labels(unit_all, p, report)
     unit = unit_all[inliers]
     n = len(unit)
     balanced = p.mode is not Mode.denoise and MIN_POSITIVES <= labels.sum() <= n - MIN_POSITIVES
     if balanced and p.mode is Mode.sparse and params.p_target is None:
-        share = sparse_target_share(unit, labels, p.k)
-        p = p.model_copy(update={"p_target": float(np.clip(share, p.p_source, SPARSE_MAX_P_TARGET))})
+        r = ResolvedParams.of(p)
+        share = sparse_target_share(unit, labels, r.k)
+        p = p.model_copy(update={"p_target": float(np.clip(share, r.p_source, SPARSE_MAX_P_TARGET))})
     subset_size = resolve_subset_size(p, n, device.type)
     target_size = resolve_target_size(p, n, subset_size, int(labels.sum()) if balanced else None)
     patch_size = resolve_patch_size(p, n, subset_size, target_size)

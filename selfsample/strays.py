@@ -54,7 +54,10 @@ def support_ratio(points: np.ndarray, reference: np.ndarray, k: int = K) -> np.n
     """(M,) distance of each point to its nearest reference point, in units
     of that reference point's k-th neighbour distance."""
     tree = cKDTree(reference)
-    r_k = tree.query(reference, k=min(k + 1, len(reference)), workers=-1)[0][:, -1]
+    kth = [min(k + 1, len(reference))]
+    r_k = np.concatenate(
+        [tree.query(reference[s : s + CHUNK], k=kth, workers=-1)[0][:, 0] for s in range(0, len(reference), CHUNK)]
+    )
     dist, nearest = tree.query(points, k=1, workers=-1)
     return dist / np.maximum(r_k[nearest], 1e-12)
 

@@ -17,8 +17,6 @@ history, so a job moved to another worker resumes where it left off.
 from __future__ import annotations
 
 import math
-import os
-import pickle
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -31,13 +29,17 @@ from scipy.spatial import cKDTree
 from torch.optim.swa_utils import AveragedModel
 
 from selfsample.chamfer import chamfer, plane_chamfer
-from selfsample.events import ProgressCallback, ProgressEvent, Stage, StopReason, StopRequest, training_progress
+from selfsample.checkpoints import (
+    CHECKPOINT_VERSION,
+    StaleCheckpoint,
+    read_checkpoint,
+    write_checkpoint,
+)
+from selfsample.events import ProgressCallback, ProgressEvent, Stage, Step, StopReason, StopRequest, training_progress
 from selfsample.network import Generator, NetworkSpec
 from selfsample.novelty import Evaluation, NoveltyCriterion, Verdict
 from selfsample.patches import make_sampler
 from selfsample.sampling import Sampler
-
-CHECKPOINT_VERSION = 2  # 2: feature propagation's first layer split in two (network.py)
 
 
 @dataclass(frozen=True)
@@ -75,28 +77,6 @@ class TrainOutcome:
     seconds: float
     history: list[dict[str, Any]]
     resumed_from: int | None
-
-
-class StaleCheckpoint(ValueError):
-    """A checkpoint of another CHECKPOINT_VERSION: its weights do not fit
-    this network. A job caught by a deploy trains again from the start;
-    a checkpoint of another input is still refused (a wrong path)."""
-
-
-class UnsafeCheckpoint(ValueError):
-    """A checkpoint holding more than tensors and plain Python values: refused unread.
-
-    A checkpoint comes back from the object store, so whoever can write there
-    must not be able to run code on the workers through it. Checkpoints are
-    loaded with ``torch.load(weights_only=True)``, whose unpickler builds only
-    tensors, containers and numbers and refuses any other class or function
-    before calling it; what it refuses lands here, as the job's error."""
-
-    def __init__(self) -> None:
-        super().__init__(
-            "the job's stored checkpoint was refused: it holds objects other than tensors and "
-            "plain values (loading it could run code), so it was not loaded; delete the job and submit it again"
-        )
 
 
 def pick_device(name: str) -> torch.device:
@@ -349,6 +329,8 @@ class Trainer:
             stop_reason=reason,
             time_budget=cfg.time_budget,
             fraction=fraction,
+            step=Step.training,
+            step_fraction=fraction,
         )
 
     # ---- checkpoints ----------------------------------------------------
@@ -377,23 +359,10 @@ class Trainer:
             "history": self.history,
             "prev_probe_out": None if self.prev_probe_out is None else self.prev_probe_out.cpu(),
         }
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-        torch.save(state, tmp)
-        os.replace(tmp, path)
+        write_checkpoint(state, path)
 
     def load_checkpoint(self, path: Path) -> None:
-        try:
-            # Everything saved is tensors, dicts, lists, numbers and strings (the numpy RNG's
-            # state is a dict of ints), so no allow-list is needed.
-            state = torch.load(path, map_location=self.device, weights_only=True)
-        except pickle.UnpicklingError:
-            raise UnsafeCheckpoint() from None
-        theirs = state.get("fingerprint") or {}
-        if theirs.get("version") != CHECKPOINT_VERSION:
-            raise StaleCheckpoint(f"checkpoint {path} was written by another engine version")
-        if theirs != self._fingerprint():
-            raise ValueError(f"checkpoint {path} belongs to another input or configuration")
+        state = read_checkpoint(path, self.device, self._fingerprint())
         self.model.load_state_dict(state["model"])
         self.ema.load_state_dict(state["ema"])
         self.opt.load_state_dict(state["opt"])

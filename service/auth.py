@@ -58,7 +58,11 @@ class Caller:
         return self.admin or self.id == ANONYMOUS
 
 
-def require_caller(request: Request, key: str | None = Security(_scheme)) -> Caller:
+ApiKeyHeader = Annotated[str | None, Security(_scheme)]
+"""The ``X-API-Key`` header's value (None when absent), documented as the API's security scheme."""
+
+
+def require_caller(request: Request, key: ApiKeyHeader) -> Caller:
     """Dependency for the /v1 routes: the caller, or 401."""
     settings = request.app.state.settings
     if not settings.auth_enabled:
@@ -75,10 +79,10 @@ def require_caller(request: Request, key: str | None = Security(_scheme)) -> Cal
     return Caller(key_id(key), admin=admin)
 
 
-def require_api_key(caller: Caller = Depends(require_caller)) -> str:
-    """The caller's identity alone (idempotency namespaces, per-key limits, job owners)."""
-    return caller.id
-
-
 CallerDep = Annotated[Caller, Depends(require_caller)]
 """A route parameter that receives the :class:`Caller` (401 before the route runs without a valid key)."""
+
+
+def require_api_key(caller: CallerDep) -> str:
+    """The caller's identity alone (idempotency namespaces, per-key limits, job owners)."""
+    return caller.id

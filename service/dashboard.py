@@ -33,7 +33,7 @@ BASIC_FIELDS = ("mode", "points", "time_budget", "max_iterations", "label")
 
 # What an empty field means, for the fields whose default depends on the input.
 AUTO_TEXT = {
-    "points": "4x the input",
+    "points": "4x the input (at most 1M, at least the input)",
     "subset_size": "from the input size",
     "label": "none",
     "callback_url": "none",

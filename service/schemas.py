@@ -14,6 +14,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, Field
 
+from selfsample.io import FORMATS
 from selfsample.params import JobParams
 from service.uploads import FILE_FIELD, FORMAT_FIELD
 from worker.records import JobRecord, JobState
@@ -35,6 +36,14 @@ class Progress(BaseModel):
     time_budget: float | None = Field(None, description="the job's training time budget, seconds")
     stop_reason: str | None = None
     message: str | None = None
+    step: str | None = Field(
+        None,
+        description="the unit of work under way: reading, outliers, labels, training, synthesis, "
+        "post_filter, orientation or writing",
+    )
+    step_fraction: float | None = Field(
+        None, description="share of that step done, 0..1 (for training: the same as fraction)"
+    )
 
 
 class InputSummary(BaseModel):
@@ -42,6 +51,7 @@ class InputSummary(BaseModel):
     format: str | None = None
     points: int | None = None
     has_normals: bool | None = None
+    scans: int | None = Field(None, description="scans in the file, merged into one cloud (E57 can hold several)")
     bytes: int | None = None
     sha256: str | None = None
     bbox_min: list[float] | None = None
@@ -281,12 +291,13 @@ def upload_body() -> dict[str, Any]:
         FILE_FIELD: {
             "type": "string",
             "format": "binary",
-            "description": "the scan: .ply, or .xyz/.txt/.pts/.csv text",
+            "description": "the scan: .ply, .xyz/.txt/.pts/.csv text, .las/.laz, .e57 (all scans merged), "
+            ".obj/.off (vertices only); the format is detected from the content",
         },
         FORMAT_FIELD: {
             "type": "string",
-            "enum": ["ply", "xyz"],
-            "description": "overrides the format the file name implies",
+            "enum": list(FORMATS),
+            "description": "overrides the format the file's content and name imply",
         },
         **params["properties"],
     }

@@ -18,6 +18,9 @@ from selfsample.options import CliError, check_writable
 from service.client import ApiError, ChecksumMismatch, JobFailed, SelfsampleClient, Unreachable
 from worker.keys import result_name
 
+# selfsample.io.FORMATS, spelt out: the station client does not load the readers (laspy, pye57) to name them.
+SCAN_FORMATS = ("ply", "xyz", "las", "laz", "e57", "obj", "off")
+
 # The exit statuses a station's script can branch on.
 EXIT_OK = 0
 EXIT_JOB_FAILED = 1
@@ -33,7 +36,9 @@ def add_submit_parser(subparsers: Any) -> None:
         help="send a scan to a selfsample server (and wait for the result)",
         description="Upload a scan as a consolidation job; with --wait or -o, follow it and download the result.",
     )
-    p.add_argument("scan", type=Path, help="the scan: .ply, or .xyz/.txt/.pts/.csv text")
+    p.add_argument(
+        "scan", type=Path, help="the scan: .ply, .xyz/.txt/.pts/.csv text, .las/.laz, .e57, .obj/.off (vertices)"
+    )
     p.add_argument(
         "--server", default=os.environ.get("SELFSAMPLE_SERVER"), help="base URL of the server (env SELFSAMPLE_SERVER)"
     )
@@ -41,7 +46,9 @@ def add_submit_parser(subparsers: Any) -> None:
     p.add_argument("--wait", action="store_true", help="wait until the job has finished")
     p.add_argument("-o", "--output", type=Path, help="write the result here (implies --wait)")
     p.add_argument("--format", choices=["ply", "xyz"], help="result format (default: from -o's extension)")
-    p.add_argument("--scan-format", choices=["ply", "xyz"], help="format of SCAN when its name does not say")
+    p.add_argument(
+        "--scan-format", choices=SCAN_FORMATS, help="format of SCAN (default: the server detects it from the content)"
+    )
     p.add_argument("--idempotency-key", help="reuse a key to make a resubmission return the same job")
     p.add_argument("--timeout", type=float, default=None, help="give up waiting after this many seconds")
     p.add_argument("--retries", type=int, default=6, help="retries on connection errors and 5xx (default 6)")

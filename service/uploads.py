@@ -29,7 +29,7 @@ from fastapi import HTTPException, Request
 from pydantic import ValidationError
 from python_multipart.multipart import MultipartParser, parse_options_header
 
-from selfsample.io import PointCloud, ScanError, read_scan, scan_format
+from selfsample.io import PointCloud, ScanError, detect_format, read_scan
 from selfsample.params import JobParams
 from worker import callback_urls
 from worker.settings import Settings
@@ -316,7 +316,7 @@ def check_upload(staged: StagedUpload, settings: Settings) -> CheckedUpload:
         if refused:
             raise UploadRejected(422, [_error("callback_url", refused)], "params")
     try:
-        fmt = scan_format(staged.filename or "", fmt_given)
+        fmt = detect_format(staged.path, fmt_given, name=staged.filename or "upload")
         cloud = read_scan(staged.path, fmt=fmt, max_points=settings.max_points)
     except ScanError as exc:
         message = str(exc).replace(staged.path.name, staged.filename or "upload")
@@ -329,6 +329,7 @@ def summarise(cloud: PointCloud) -> dict[str, Any]:
     return {
         "points": int(pts.shape[0]),
         "has_normals": cloud.normals is not None,
+        "scans": cloud.scans,
         "bbox_min": pts.min(axis=0).tolist(),
         "bbox_max": pts.max(axis=0).tolist(),
     }

@@ -2,13 +2,13 @@
 
 The machine may run its own Redis on 6379; tests never touch it. Each test
 module gets its own redis-server on a free loopback port (which binary:
-``tests/support/redis_server.py``), with no persistence. Workers are the
+``harness/redis_server.py``), with no persistence. Workers are the
 standard ``rq worker`` command line in subprocesses, with the service's
 worker class and the test's settings in their environment.
 
 The helpers behind these fixtures (ports, waiting, Redis, workers, settings,
-shapes, tiny jobs) are plain code in ``tests/support/``; import them from
-there, not from a conftest.
+shapes, tiny jobs) are plain code in the top-level ``harness/`` package;
+import them from there, not from a conftest.
 """
 
 from __future__ import annotations
@@ -21,9 +21,9 @@ from collections.abc import Iterator
 
 import pytest
 
-from tests.support.redis_server import RedisServer, start_redis
-from tests.support.settings import fast_settings
-from tests.support.workers import WorkerFactory
+from harness.redis_server import RedisServer, start_redis
+from harness.settings import fast_settings
+from harness.workers import WorkerFactory
 
 
 @pytest.fixture(scope="module")

@@ -13,7 +13,7 @@ import pytest
 pytest.importorskip("importlinter", reason="lint-imports comes with the dev extra: pip install -e '.[dev]'")
 
 REPO = Path(__file__).resolve().parents[1]
-PACKAGES = ("selfsample", "worker", "service", "benchmarks")
+PACKAGES = ("selfsample", "worker", "service", "benchmarks", "harness", "tests")  # [tool.importlinter] root_packages
 
 
 def lint_imports(root: Path) -> subprocess.CompletedProcess:
@@ -57,3 +57,12 @@ def test_a_shipped_package_importing_the_benchmarks_breaks_its_contract(tmp_path
     r = lint_imports(root)
     assert r.returncode == 1, r.stdout + r.stderr
     assert "worker.keys -> benchmarks.speed.training" in r.stdout
+
+
+def test_a_shipped_package_importing_the_test_harness_breaks_its_contract(tmp_path):
+    root = _copy_of_the_repo(tmp_path)
+    with open(root / "service" / "cli.py", "a") as f:
+        f.write("\n\ndef _fixtures():\n    from harness.shapes import cube_points\n")
+    r = lint_imports(root)
+    assert r.returncode == 1, r.stdout + r.stderr
+    assert "never import the test harness" in r.stdout and "service.cli -> harness.shapes" in r.stdout

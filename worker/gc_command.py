@@ -94,6 +94,7 @@ def run_gc(args: argparse.Namespace) -> int:
         print(
             f"selfsample gc: {'would remove' if args.dry_run else 'removed'} scratch folder {folder}", file=sys.stderr
         )
+    assert report.cutoff is not None  # retention is on (checked above): the sweep had a cutoff
     cutoff = datetime.fromtimestamp(report.cutoff, tz=UTC).strftime("%Y-%m-%d %H:%M:%S UTC")
     for job_id in report.expired:
         print(job_id)

@@ -22,6 +22,8 @@ import shutil
 import socket
 import tempfile
 import time
+from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -29,7 +31,7 @@ import numpy as np
 from redis import Redis
 from redis.exceptions import RedisError
 
-from selfsample.events import JobCanceled
+from selfsample.events import JobCanceled, ProgressEvent, Step, step_event
 from selfsample.io import PointCloud, ScanError, read_scan, write_scan
 from selfsample.params import JobParams
 from worker import scratch, webhooks
@@ -38,12 +40,12 @@ from worker.keys import (
     CURVE,
     LABELS,
     PREVIEW_INPUT,
-    PREVIEW_POINTS,
     PREVIEW_RESULT,
     RESULT_PLY,
     RESULT_XYZ,
     job_key,
 )
+from worker.preview import write_preview
 from worker.progress import JobReporter, progress_dict
 from worker.records import ACTIVE_STATES, JobRecord, JobRecords, JobState
 from worker.settings import Settings, get_settings
@@ -126,7 +128,6 @@ class JobRun:
     def _attempt(self, record: JobRecord) -> dict[str, Any]:
         reporter: JobReporter | None = None
         try:
-            cloud, params = self._load(record)
             reporter = JobReporter(
                 self.records,
                 self.job_id,
@@ -136,6 +137,9 @@ class JobRun:
                 checkpoint_key=job_key(self.job_id, CHECKPOINT),
                 attempt=record.attempts,
             )
+            reporter(step_event(Step.reading, 0.0, record.input.get("filename")))
+            cloud, params = self._load(record)
+            reporter(step_event(Step.reading, 1.0, f"{len(cloud.points):,} points"))
             from selfsample.pipeline import consolidate  # torch: only in the work horse
 
             result = consolidate(
@@ -148,7 +152,10 @@ class JobRun:
             )
             if reporter.should_stop():
                 raise JobCanceled()
-            summary = self._store_results(record, cloud, result)
+            done = reporter.last_event
+            summary = self._store_results(record, cloud, result, reporter)
+            if done is not None:
+                reporter(done)  # the record's last word is the finished job, not the upload
         except JobCanceled:
             if reporter is not None and reporter.superseded:
                 log.warning("job %s: a newer attempt took over; this one stops", self.job_id)
@@ -180,26 +187,34 @@ class JobRun:
         if self.storage.exists(checkpoint_key):
             self.storage.get_file(checkpoint_key, self.checkpoint_path)
         cloud = read_scan(local_input, fmt=record.input["format"], max_points=self.settings.max_points)
-        params = JobParams.model_validate(record.params)
+        # resolved at submission (worker.submission): the engine's own resolve is then a no-op
+        params = JobParams.model_validate(record.resolved_params or record.params)
         if params.device == "auto" and self.settings.device != "auto":
             params = params.model_copy(update={"device": self.settings.device})
         return cloud, params
 
-    def _store_results(self, record: JobRecord, cloud: PointCloud, result: Any) -> dict[str, Any]:
+    def _store_results(
+        self, record: JobRecord, cloud: PointCloud, result: Any, reporter: JobReporter
+    ) -> dict[str, Any]:
         out = self.work_dir / "out"
         out.mkdir(parents=True, exist_ok=True)
-        files = {
-            RESULT_PLY: write_scan(out / RESULT_PLY, result.points, result.normals),
-            RESULT_XYZ: write_scan(out / RESULT_XYZ, result.points, result.normals),
-            LABELS: write_scan(out / LABELS, cloud.points, extra={"label": np.asarray(result.labels, bool)}),
-            PREVIEW_INPUT: _preview(out / PREVIEW_INPUT, cloud.points, result.labels),
-            PREVIEW_RESULT: _preview(out / PREVIEW_RESULT, result.points, None),
+        writers: dict[str, Callable[[Path], Path]] = {
+            RESULT_PLY: lambda path: write_scan(path, result.points, result.normals),
+            RESULT_XYZ: lambda path: write_scan(path, result.points, result.normals),
+            LABELS: lambda path: write_scan(path, cloud.points, extra={"label": np.asarray(result.labels, bool)}),
+            PREVIEW_INPUT: lambda path: write_preview(path, cloud.points, result.labels),
+            PREVIEW_RESULT: lambda path: write_preview(path, result.points, None),
+            CURVE: lambda path: _write_text(path, json.dumps(_jsonable(_curve(result)))),
         }
-        curve = out / CURVE
-        curve.write_text(json.dumps(_jsonable(_curve(result))))
-        files[CURVE] = curve
+        # Half of the writing step is making the files, half storing them.
+        steps = 2 * len(writers)
+        files = {}
+        for i, (name, write) in enumerate(writers.items()):
+            reporter(_writing(reporter, i / steps, name))
+            files[name] = write(out / name)
         stored = {}
-        for name, path in files.items():
+        for i, (name, path) in enumerate(files.items()):
+            reporter(_writing(reporter, (len(writers) + i) / steps, name))
             self.storage.put_file(job_key(self.job_id, name), path)
             stored[name] = {
                 "key": job_key(self.job_id, name),
@@ -258,15 +273,18 @@ def describe_failure(exc: Exception, settings: Settings) -> str:
     return f"internal error while running the job ({type(exc).__name__}: {exc})"
 
 
-def _preview(path: Path, points: np.ndarray, labels: np.ndarray | None) -> Path:
-    """A bounded, seeded subsample for the browser's 3D view."""
-    n = points.shape[0]
-    if n > PREVIEW_POINTS:
-        keep = np.sort(np.random.default_rng(0).choice(n, PREVIEW_POINTS, replace=False))
-    else:
-        keep = np.arange(n)
-    extra = {"label": np.asarray(labels, bool)[keep]} if labels is not None else None
-    return write_scan(path, points[keep], extra=extra)
+def _writing(reporter: JobReporter, share: float, name: str) -> ProgressEvent:
+    """A writing-step event that keeps what the last event said of training."""
+    last = reporter.last_event
+    event = step_event(Step.writing, share, name)
+    if last is None:
+        return event
+    return replace(last, stage=event.stage, step=event.step, step_fraction=event.step_fraction, message=name)
+
+
+def _write_text(path: Path, text: str) -> Path:
+    path.write_text(text)
+    return path
 
 
 def _curve(result: Any) -> dict[str, Any]:

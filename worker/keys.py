@@ -1,6 +1,7 @@
 """Where a job's files live in the storage, and their names, in one place for the API and the workers.
 
-``jobs/<id>/`` holds ``input.ply|xyz`` (the upload), ``checkpoint.pt`` (while
+``jobs/<id>/`` holds ``input.<format>`` (the upload: ``input.ply``, ``input.xyz`` for
+any text, ``input.las``, ``input.laz``, ``input.e57``, ``input.obj``, ``input.off``), ``checkpoint.pt`` (while
 training), and at the end ``result.ply``, ``result.xyz``, ``labels.ply``,
 ``curve.json`` and the bounded ``preview_input.ply`` / ``preview_result.ply``.
 The names are also the keys of a job's ``result.files`` (and of the API's
@@ -31,9 +32,12 @@ def scan_ext(fmt: str) -> str:
     return "ply" if fmt == "ply" else "xyz"
 
 
+_READ_ONLY_FORMATS = ("las", "laz", "e57", "obj", "off")
+
+
 def input_name(fmt: str) -> str:
-    """The uploaded scan, as stored: ``input.ply`` or ``input.xyz``."""
-    return f"input.{scan_ext(fmt)}"
+    """The uploaded scan, as stored: ``input.ply``, ``input.xyz``, or ``input.las`` etc. for the read-only formats."""
+    return f"input.{fmt if fmt in _READ_ONLY_FORMATS else scan_ext(fmt)}"
 
 
 def result_name(fmt: str) -> str:

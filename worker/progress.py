@@ -2,8 +2,8 @@
 
 The training loop calls ``on_event`` and ``should_stop`` as often as it
 likes; this class decides how often that reaches the outside world: a
-progress write at most every ``progress_interval`` seconds (stage changes and
-the final event always go through), a cancel-flag read at most every
+progress write at most every ``progress_interval`` seconds (stage and step
+changes and the final event always go through), a cancel-flag read at most every
 ``cancel_poll_seconds``, and a checkpoint upload whenever the engine has
 written a new checkpoint file, at most every ``checkpoint_sync_seconds``.
 So the loop never talks to Redis itself and never waits on it per iteration.
@@ -16,6 +16,7 @@ import math
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from redis.exceptions import RedisError
 from rq.timeouts import BaseTimeoutException
@@ -87,7 +88,11 @@ class JobReporter:
                 ):
                     self._write(previous, now)
                 self._enter(state, event)
-            elif event.stage == Stage.done or now - self._last_write >= self.settings.progress_interval:
+            elif (
+                event.stage == Stage.done
+                or (previous is not None and event.step != previous.step)  # a new step shows at once
+                or now - self._last_write >= self.settings.progress_interval
+            ):
                 self._write(event, now)
         except RedisError:  # a Redis blip must not kill hours of training; the next event retries
             log.warning("job %s: progress not recorded (Redis unreachable)", self.job_id)
@@ -160,7 +165,7 @@ class JobReporter:
         self._written = event
 
 
-def progress_dict(event: ProgressEvent) -> dict:
+def progress_dict(event: ProgressEvent) -> dict[str, Any]:
     """The engine's event as stored in the record, with the share of training done.
 
     The engine sends the share (the larger of the time and iteration shares,

@@ -27,6 +27,7 @@ from typing import Any
 
 from pydantic import BaseModel, Field
 from redis import Redis
+from redis.client import Pipeline
 from redis.exceptions import WatchError
 
 from worker.slots import slots_key
@@ -68,6 +69,11 @@ class JobRecord(BaseModel):
     finished_at: float | None = None
     label: str | None = None
     params: dict[str, Any] = Field(default_factory=dict)
+    resolved_params: dict[str, Any] | None = Field(
+        None,
+        description="params with every per-mode default filled in, once, at submission: what the worker "
+        "runs (None on records made before it was stored: the worker uses params)",
+    )
     input: dict[str, Any] = Field(default_factory=dict)
     progress: dict[str, Any] | None = None
     result: dict[str, Any] | None = None
@@ -151,6 +157,7 @@ class JobRecords:
         *,
         params: dict[str, Any],
         input: dict[str, Any],
+        resolved_params: dict[str, Any] | None = None,
         label: str | None = None,
         fingerprint: str | None = None,
         owner: str | None = None,
@@ -163,6 +170,7 @@ class JobRecords:
             updated_at=now,
             label=label,
             params=params,
+            resolved_params=resolved_params,
             input=input,
             fingerprint=fingerprint,
             owner=owner,
@@ -338,7 +346,7 @@ class JobRecords:
         raw = self.conn.hget(self.key(job_id), "cancel_requested")
         return raw is not None and json.loads(raw) is True
 
-    def _add_event(self, pipe, job_id: str, kind: str, data: dict[str, Any]) -> None:
+    def _add_event(self, pipe: Pipeline, job_id: str, kind: str, data: dict[str, Any]) -> None:
         pipe.xadd(
             self.events_key(job_id),
             {"kind": kind, "data": json.dumps(data)},
@@ -363,5 +371,5 @@ def _text(value: bytes | str) -> str:
     return value.decode() if isinstance(value, bytes) else value
 
 
-def _decode(raw: dict) -> JobRecord:
+def _decode(raw: dict[bytes | str, bytes | str]) -> JobRecord:
     return JobRecord(**{_text(k): json.loads(v) for k, v in raw.items()})

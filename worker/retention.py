@@ -118,7 +118,7 @@ def sweep(
     return report
 
 
-def _finished_before(records: JobRecords, ids: list, cutoff: float) -> list[JobRecord]:
+def _finished_before(records: JobRecords, ids: list[str], cutoff: float) -> list[JobRecord]:
     """The terminal jobs among ``ids`` that finished before ``cutoff``."""
     with records.conn.pipeline(transaction=False) as pipe:
         for job_id in ids:

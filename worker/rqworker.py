@@ -57,6 +57,9 @@ def _pick(given: Any, rq_default: Any, ours: Any) -> Any:
     return ours if given in (None, rq_default) else given
 
 
+# Some of rq's Worker methods carry no annotations; mypy's untyped_calls_exclude
+# (pyproject.toml) does not reach calls through super(), so those few calls
+# below carry "type: ignore[no-untyped-call]".
 class Worker(SpawnWorker):
     """SpawnWorker whose liveness timings come from the service settings."""
 
@@ -101,7 +104,7 @@ class Worker(SpawnWorker):
 
     def run_maintenance_tasks(self) -> None:
         """RQ's registry clean-up, then (when it is this worker's turn) the retention sweep."""
-        super().run_maintenance_tasks()
+        super().run_maintenance_tasks()  # type: ignore[no-untyped-call]
         from worker.retention import periodic_sweep
 
         try:
@@ -126,7 +129,7 @@ class Worker(SpawnWorker):
 
     def setup_work_horse_signals(self) -> None:
         """RQ's horse signals, then, in the horse, the lifeline to this worker."""
-        super().setup_work_horse_signals()
+        super().setup_work_horse_signals()  # type: ignore[no-untyped-call]
         lifeline.hold_from_environment()
 
     def get_heartbeat_ttl(self, job: Job, working_time: float = 0.0) -> int:
@@ -163,7 +166,7 @@ class Worker(SpawnWorker):
 
     def handle_work_horse_killed(self, job: Job, retpid: int, ret_val: int, rusage: Any) -> None:
         """The horse died under a live parent (OOM killer, a signal): say so in the record."""
-        super().handle_work_horse_killed(job, retpid, ret_val, rusage)
+        super().handle_work_horse_killed(job, retpid, ret_val, rusage)  # type: ignore[no-untyped-call]
         from worker.callbacks import record_worker_loss
 
         try:

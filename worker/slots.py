@@ -70,7 +70,7 @@ class Slots:
     def reserve(self, owner: str, job_id: str, limit: int) -> bool:
         """Count ``job_id`` against ``owner``'s active jobs if fewer than ``limit`` are
         queued or running (atomic, so concurrent uploads cannot overshoot)."""
-        args = [limit, job_id, self._record_prefix, SLOT_CREATION_GRACE]
+        args: list[str | int] = [limit, job_id, self._record_prefix, SLOT_CREATION_GRACE]
         return bool(self._reserve(keys=[slots_key(self.prefix, owner)], args=args))
 
     def release(self, owner: str, job_id: str) -> None:

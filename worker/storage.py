@@ -15,6 +15,7 @@ import os
 import shutil
 import tempfile
 import uuid
+from collections.abc import Callable
 from pathlib import Path, PurePosixPath
 from typing import BinaryIO, Protocol, runtime_checkable
 from urllib.parse import unquote, urlparse
@@ -116,18 +117,19 @@ class LocalStorage:
         elif target.exists():
             target.unlink(missing_ok=True)
 
-    def _write(self, key: str, fill) -> None:
+    def _write(self, key: str, fill: Callable[[BinaryIO], object]) -> None:
         dst = self.path(key)
         try:
             dst.parent.mkdir(parents=True, exist_ok=True)
             _atomic_write(dst, fill)
         except OSError as exc:
             if exc.errno in DISK_FULL_ERRNOS:
-                raise StorageFull(f"the job storage is full ({exc.strerror.lower()})") from exc
+                reason = exc.strerror or os.strerror(exc.errno)  # OSError(errno) alone carries no strerror
+                raise StorageFull(f"the job storage is full ({reason.lower()})") from exc
             raise
 
 
-def _atomic_write(dst: Path, fill) -> None:
+def _atomic_write(dst: Path, fill: Callable[[BinaryIO], object]) -> None:
     """Write through a temporary file in the same directory, then rename over ``dst``."""
     fd, tmp = tempfile.mkstemp(dir=dst.parent, prefix=f".{dst.name}.", suffix=".part")
     try:

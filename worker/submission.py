@@ -166,7 +166,10 @@ def create_job(
     fingerprint: str | None = None,
     owner: str | None = None,
 ) -> JobRecord:
-    """Store ``input_path`` (already checked by the caller) and queue a job for it."""
+    """Store ``input_path`` (already checked by the caller) and queue a job for it.
+
+    The record keeps ``params`` as the client sent them (what the API shows) and, as
+    ``resolved_params``, with the mode's defaults filled in (what the worker runs)."""
     name = input_name(fmt)
     key = job_key(job_id, name)
     try:
@@ -174,6 +177,7 @@ def create_job(
         record = records.create(
             job_id,
             params=params.model_dump(mode="json"),
+            resolved_params=params.resolved().model_dump(mode="json"),  # the one resolve: the worker runs these
             input={**input_info, "format": fmt, "key": key, "filename_local": name},
             label=params.label,
             fingerprint=fingerprint,

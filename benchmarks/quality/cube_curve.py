@@ -7,11 +7,11 @@ The cube [-1, 1]^3 has an exact surface, so every 100 iterations this
 prints the mean and 95th percentile distance of a synthesised cloud (the
 input's size) to that surface, and the share of points within 0.1 of an
 edge, next to the same figures for the noisy input. This is the instrument
-behind the engine's design notes in the README (source-distributed
+behind the engine's design notes in docs/method.md (source-distributed
 synthesis, full-resolution first level, larger targets).
 
-The two measures are the engine tests' own (``tests/support/shapes.py``,
-a plain package the benchmarks may import), so a test's threshold and a
+The two measures are the engine tests' own (``harness/shapes.py``,
+in the package that tests and benchmarks share), so a test's threshold and a
 figure here mean the same thing.
 """
 
@@ -22,7 +22,7 @@ import time
 
 import numpy as np
 
-from tests.support.shapes import cube_distance, near_edge_share
+from harness.shapes import cube_distance, near_edge_share
 
 
 def noisy_cube(n: int, noise: float, seed: int = 0) -> np.ndarray:

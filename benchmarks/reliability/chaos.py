@@ -337,7 +337,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     from benchmarks.reliability.stack import Stack
-    from tests.support.shapes import write_cube
+    from harness.shapes import write_cube
 
     rng = random.Random(args.seed)
     with tempfile.TemporaryDirectory(prefix="chaos-") as tmp, Stack(Path(tmp), max_retries=args.kills + 2) as stack:

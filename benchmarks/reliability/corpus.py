@@ -73,6 +73,50 @@ def _xyz(points: np.ndarray, *, header: str | None = None, sep: str = " ", norma
     return body.getvalue().encode()
 
 
+def _las(points: np.ndarray, *, compressed: bool = False) -> bytes:
+    import laspy
+
+    header = laspy.LasHeader(point_format=3, version="1.4")
+    header.scales = np.array([0.001, 0.001, 0.001])
+    header.offsets = np.zeros(3)
+    las = laspy.LasData(header)
+    las.x, las.y, las.z = points[:, 0], points[:, 1], points[:, 2]
+    body = io.BytesIO()
+    las.write(body, do_compress=compressed)
+    return body.getvalue()
+
+
+def _e57(points: np.ndarray) -> bytes:
+    """Two scans, the second turned 90 degrees about z and moved: pye57 writes to a path only."""
+    import tempfile
+    from pathlib import Path
+
+    import pye57
+
+    half = len(points) // 2
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / "seed.e57"
+        e57 = pye57.E57(str(path), mode="w")
+        for part, rotation, translation in (
+            (points[:half], [1.0, 0.0, 0.0, 0.0], [10.0, 0.0, 0.0]),
+            (points[half:], [np.cos(np.pi / 4), 0.0, 0.0, np.sin(np.pi / 4)], [0.0, 0.0, 5.0]),
+        ):
+            columns = {f"cartesian{c}": np.ascontiguousarray(part[:, i]) for i, c in enumerate("XYZ")}
+            e57.write_scan_raw(columns, rotation=np.array(rotation), translation=np.array(translation))
+        e57.close()
+        return path.read_bytes()
+
+
+def _obj(points: np.ndarray) -> bytes:
+    rows = "".join(f"v {x:.6g} {y:.6g} {z:.6g}\n" for x, y, z in points)
+    return ("# hostile-input seed\no cube\n" + rows + "vn 0 0 1\nf 1 2 3\nf 2 3 4\n").encode()
+
+
+def _off(points: np.ndarray) -> bytes:
+    rows = "".join(f"{x:.6g} {y:.6g} {z:.6g}\n" for x, y, z in points)
+    return (f"OFF\n# hostile-input seed\n{len(points)} 2 0\n" + rows + "3 0 1 2\n3 1 2 3\n").encode()
+
+
 def seeds(n: int = 150) -> dict[str, bytes]:
     """Valid files of every layout the readers accept, named with their extension."""
     pts = _cube(n)
@@ -87,6 +131,11 @@ def seeds(n: int = 150) -> dict[str, bytes]:
         "header.csv": _xyz(pts, header="x,y,z", sep=","),
         "normals.txt": _xyz(pts, normals=True, sep="\t"),
         "semicolon.pts": _xyz(pts, header="# scanner export", sep=";"),
+        "lidar.las": _las(pts),
+        "lidar.laz": _las(pts, compressed=True),
+        "two_scans.e57": _e57(pts),
+        "mesh.obj": _obj(pts),
+        "mesh.off": _off(pts),
     }
 
 

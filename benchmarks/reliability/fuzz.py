@@ -5,7 +5,7 @@
 
 **readers**: libFuzzer, through atheris, mutates files and feeds them to
 :func:`selfsample.io.read_scan`, with coverage of ``selfsample`` and
-``plyfile`` guiding it; half the mutations are the corpus's own (a huge
+``plyfile`` and ``laspy`` guiding it; half the mutations are the corpus's own (a huge
 declared count, a wrong type, NaN, a long line...). Anything but a cloud or a
 ``ScanError`` is a crash; so is an input that takes over 10 s or pushes the
 process past 2 GiB (libFuzzer's ``-timeout`` and ``-rss_limit_mb``). Without
@@ -32,7 +32,7 @@ import tempfile
 import time
 from pathlib import Path
 
-EXTENSIONS = ("ply", "xyz", "txt", "csv", "pts")
+EXTENSIONS = ("ply", "xyz", "txt", "csv", "pts", "las", "laz", "e57", "obj", "off")
 STATS_EVERY = 1.0
 
 
@@ -51,7 +51,7 @@ def _child(argv: list[str]) -> None:
         atheris = None
 
     if atheris is not None:
-        with atheris.instrument_imports(include=["selfsample", "plyfile"]):
+        with atheris.instrument_imports(include=["selfsample", "plyfile", "laspy"]):
             from selfsample.io import ScanError, read_scan
     else:
         from selfsample.io import ScanError, read_scan
@@ -178,7 +178,7 @@ def fuzz_upload(seconds: float, workdir: Path, seed: int) -> dict:
 
     from benchmarks.reliability import corpus
     from benchmarks.reliability.stack import Stack
-    from tests.support.jobs import TINY_JOB
+    from harness.jobs import TINY_JOB
 
     rng = random.Random(seed)
     seeds = corpus.seeds()

@@ -129,9 +129,9 @@ async def _drive(
 
 def run(seconds: float, pollers: int, streams: int, workers: int, jobs: int, hold: float) -> dict:
     from benchmarks.reliability.stack import Stack
-    from tests.support.jobs import TINY_JOB
-    from tests.support.shapes import write_cube
-    from tests.support.waiting import wait_until
+    from harness.jobs import TINY_JOB
+    from harness.shapes import write_cube
+    from harness.waiting import wait_until
 
     job = {**TINY_JOB, "max_iterations": "1000000", "min_iterations": "1000000", "time_budget": str(int(seconds + 30))}
     with tempfile.TemporaryDirectory(prefix="load-") as tmp, Stack(Path(tmp), workers=workers, api=True) as stack:

@@ -5,8 +5,8 @@ second, noeviction), ``rq worker`` processes and the API under uvicorn in its
 own process, so that a load run or a chaos run can SIGKILL any of them and
 start it again on the same port and data.
 
-The parts are the tests' own, from ``tests/support`` (a plain package that
-imports neither pytest, a conftest nor ``benchmarks``): the benchmarks
+The parts are the tests' own, from ``harness`` (a plain package that
+imports neither pytest, ``tests`` nor ``benchmarks``): the benchmarks
 exercise the very stack the tests do, and tests and benchmarks never import
 each other's entry points.
 """
@@ -15,11 +15,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from tests.support.api import ApiProcess
-from tests.support.ports import free_port
-from tests.support.redis_server import PersistentRedis
-from tests.support.settings import fast_settings
-from tests.support.workers import WorkerFactory
+from harness.api import ApiProcess
+from harness.ports import free_port
+from harness.redis_server import PersistentRedis
+from harness.settings import fast_settings
+from harness.workers import WorkerFactory
 
 
 class Stack:

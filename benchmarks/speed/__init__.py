@@ -7,5 +7,5 @@
 * ``python -m benchmarks.speed.contention``: a training step under each
   OpenMP wait policy, alone or beside busy processes.
 
-The figures are in the README's "Figures" section, with the commands that made them.
+The figures are in docs/figures.md, with the commands that made them.
 """

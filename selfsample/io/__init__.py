@@ -1,4 +1,5 @@
-"""Read and write point scans (PLY and XYZ text) with errors a person can act on.
+"""Read point scans (PLY, XYZ text, LAS/LAZ, E57, OBJ/OFF vertices) and write them (PLY, XYZ) with errors
+a person can act on.
 
 Every problem with an input file -- missing, empty, unknown format, ragged or
 non-numeric rows, NaN/inf coordinates, too few or too many points, all
@@ -8,9 +9,13 @@ message as it is, so it must never be a traceback or a parser's jargon.
 
 The package is split by format, and callers import only from here:
 
-* :mod:`selfsample.io.scan`    ``read_scan`` / ``write_scan`` / ``scan_format``: pick the format, check the result
+* :mod:`selfsample.io.scan`    ``read_scan`` / ``write_scan`` / ``scan_format`` / ``detect_format``: pick the
+  format (from the content first), check the result
 * :mod:`selfsample.io.ply`     PLY through ``plyfile``, with declared sizes checked before anything is read
 * :mod:`selfsample.io.xyz`     XYZ/CSV text through numpy: headers, comments, separators, normal columns
+* :mod:`selfsample.io.las`     LAS/LAZ LiDAR through ``laspy`` (and ``lazrs`` for LAZ), read-only
+* :mod:`selfsample.io.e57`     E57 through ``pye57``: every scan merged, each pose applied, read-only
+* :mod:`selfsample.io.meshfile` OBJ and OFF meshes as vertex clouds (faces ignored), read-only
 * :mod:`selfsample.io.cloud`   :class:`PointCloud`, :class:`ScanError` and the limits every scan must meet
 * :mod:`selfsample.io.atomic`  the atomic write both formats go through
 
@@ -23,17 +28,20 @@ from __future__ import annotations
 
 from selfsample.io.cloud import MAX_COORDINATE, MIN_POINTS, PointCloud, ScanError
 from selfsample.io.ply import PLY_SUFFIXES
-from selfsample.io.scan import FORMATS, read_scan, scan_format, write_scan
+from selfsample.io.scan import FORMATS, OUTPUT_FORMATS, detect_format, output_format, read_scan, scan_format, write_scan
 from selfsample.io.xyz import XYZ_SUFFIXES
 
 __all__ = [
     "FORMATS",
+    "OUTPUT_FORMATS",
     "MAX_COORDINATE",
     "MIN_POINTS",
     "PLY_SUFFIXES",
     "XYZ_SUFFIXES",
     "PointCloud",
     "ScanError",
+    "detect_format",
+    "output_format",
     "read_scan",
     "scan_format",
     "write_scan",

@@ -28,10 +28,14 @@ class PointCloud:
 
     ``normals`` are kept when the file carried them (PLY ``nx ny nz``, or XYZ
     columns 4-6 that are unit vectors); the labelling re-estimates its own.
+    ``scans`` is how many scans the file held and the reader merged into
+    ``points`` (an E57 file can hold several, each with its own pose); every
+    other format holds one.
     """
 
     points: np.ndarray  # (N, 3) float64
     normals: np.ndarray | None = None  # (N, 3) float64
+    scans: int = 1
 
     def __len__(self) -> int:
         return int(self.points.shape[0])

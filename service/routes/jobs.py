@@ -1,8 +1,9 @@
 """``/v1/jobs``: submit a scan, follow the job, fetch what it made, cancel, delete.
 
 Routing only: what a submission does (idempotency replay, per-key admission,
-all-or-nothing creation) is :func:`worker.submission.submit`; this module maps
-its refusals to responses, and the OpenAPI declarations are in
+all-or-nothing creation) is :func:`worker.submission.submit`, and what cancel
+and delete do is :mod:`worker.lifecycle`; this module maps their refusals to
+responses, and the OpenAPI declarations are in
 :mod:`service.schemas`.
 """
 
@@ -34,10 +35,10 @@ from service.schemas import (
 )
 from service.tenancy import job_access, list_owner, no_such_job
 from service.uploads import CheckedUpload, UploadRejected, check_upload, receive_upload
-from worker import queue as jobqueue
-from worker import submission, webhooks
-from worker.keys import CURVE, LABELS, PREVIEW_INPUT, PREVIEW_RESULT, job_key, job_prefix, result_name
-from worker.records import ACTIVE_STATES, JobRecord, JobState
+from worker import lifecycle, submission
+from worker.keys import CURVE, LABELS, PREVIEW_INPUT, PREVIEW_RESULT, job_key, result_name
+from worker.lifecycle import LifecycleRefused
+from worker.records import JobRecord, JobState
 from worker.submission import IdempotencyConflict, IdempotencyPending, QueueFull, SubmissionRefused, Submitted
 
 # job_access: another key's job is 404, as one that never existed (service/tenancy.py)
@@ -291,29 +292,20 @@ def _stream(request: Request, svc: Services, record: JobRecord, name: str, media
 def cancel_job(job_id: str, svc: ServicesDep) -> JobView:
     """Queued: it never runs. Running: the worker stops it at its next check (well under a second
     of training) and the job ends ``canceled``."""
-    record = _get(svc, job_id)
-    if record.state.terminal:
-        raise HTTPException(409, f"the job already {record.state.value}; nothing to cancel")
-    svc.records.request_cancel(job_id)  # first, so a worker starting it right now sees it
-    if record.state == JobState.queued and jobqueue.cancel_queued(svc.redis, job_id):
-        svc.records.transition(
-            job_id, JobState.canceled, allowed_from={JobState.queued}, message="canceled while queued"
-        )
-        webhooks.notify(svc.records, job_id, svc.settings)  # no worker will see this job
-    return job_view(_get(svc, job_id))
+    try:
+        record = lifecycle.cancel_job(svc.records, svc.settings, _get(svc, job_id))
+    except LifecycleRefused as exc:
+        raise HTTPException(409, str(exc)) from None
+    if record is None:
+        raise no_such_job(job_id)
+    return job_view(record)
 
 
 @router.delete("/jobs/{job_id}", status_code=204, responses=ERRORS)
 def delete_job(job_id: str, svc: ServicesDep) -> Response:
     """Remove the job, its record and all its files; a running job must be canceled first."""
-    record = _get(svc, job_id)
-    if record.state == JobState.queued:
-        svc.records.request_cancel(job_id)
-        if not jobqueue.cancel_queued(svc.redis, job_id):
-            raise HTTPException(409, "the job has just started; cancel it, then delete it")
-    elif record.state in ACTIVE_STATES:
-        raise HTTPException(409, f"the job is {record.state.value}; cancel it first, then delete it")
-    svc.records.delete(job_id)
-    jobqueue.forget(svc.redis, job_id)
-    svc.storage.delete_prefix(job_prefix(job_id))
+    try:
+        lifecycle.delete_job(svc.records, svc.storage, _get(svc, job_id))
+    except LifecycleRefused as exc:
+        raise HTTPException(409, str(exc)) from None
     return Response(status_code=204)

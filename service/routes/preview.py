@@ -45,6 +45,7 @@ from service.context import ServicesDep
 from service.schemas import AUTH
 from service.tenancy import job_access, no_such_job
 from worker.keys import LABELS, PREVIEW_INPUT, PREVIEW_POINTS, PREVIEW_RESULT, job_key, job_prefix
+from worker.preview import subsample
 from worker.records import JobRecord, JobState
 from worker.storage import Storage, StorageError
 
@@ -53,7 +54,6 @@ log = logging.getLogger(__name__)
 MAX_PREVIEW_POINTS = PREVIEW_POINTS
 """The most points one preview holds, whatever the client asks for."""
 
-SAMPLE_SEED = 0
 MEDIA_TYPE = "application/octet-stream"
 
 router = APIRouter(
@@ -77,13 +77,6 @@ class Preview:
         disp = (self.displacement if self.displacement is not None else np.zeros(n)).astype("<f4")
         lab = (self.labels if self.labels is not None else np.zeros(n, bool)).astype(np.uint8)
         return xyz.tobytes() + disp.tobytes() + lab.tobytes()
-
-
-def subsample(n: int, limit: int) -> np.ndarray:
-    """Indices of a seeded uniform sample (all of them when n <= limit), in file order."""
-    if n <= limit:
-        return np.arange(n)
-    return np.sort(np.random.default_rng(SAMPLE_SEED).choice(n, limit, replace=False))
 
 
 def _fetch(storage: Storage, key: str, tmp: Path) -> Path:

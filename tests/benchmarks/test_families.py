@@ -25,7 +25,7 @@ from benchmarks.quality.evaluate import (  # noqa: E402
 )
 from benchmarks.quality.family_bench import main, method_names, shape_names  # noqa: E402
 from benchmarks.quality.family_report import family_ratio, summary  # noqa: E402
-from tests.support import REPO  # noqa: E402
+from harness import REPO  # noqa: E402
 
 SYNTHETIC = fam.family_shapes(include_real=False)
 ALL_SHAPES = [s for shapes in SYNTHETIC.values() for s in shapes]

@@ -1,4 +1,4 @@
-"""Tests and benchmarks share ``tests.support`` and nothing else: no conftest, no import cycle."""
+"""Tests and benchmarks share the top-level ``harness`` package and nothing else: no conftest, no import cycle."""
 
 from __future__ import annotations
 
@@ -7,9 +7,9 @@ import json
 import subprocess
 import sys
 
-from tests.support import REPO
+from harness import REPO
 
-SUPPORT_MODULES = sorted(p.stem for p in (REPO / "tests" / "support").glob("*.py") if p.stem != "__init__")
+HARNESS_MODULES = sorted(p.stem for p in (REPO / "harness").glob("*.py") if p.stem != "__init__")
 
 
 def imported_modules(path) -> set[str]:
@@ -22,11 +22,11 @@ def imported_modules(path) -> set[str]:
     return names
 
 
-def test_support_loads_without_pytest_a_conftest_or_benchmarks():
+def test_harness_loads_without_pytest_the_tests_or_benchmarks():
     code = (
         "import importlib, json, sys\n"
-        f"for m in {SUPPORT_MODULES!r}: importlib.import_module('tests.support.' + m)\n"
-        "print(json.dumps(sorted(m for m in sys.modules if m.split('.')[0] in ('pytest', '_pytest', 'benchmarks')"
+        f"for m in {HARNESS_MODULES!r}: importlib.import_module('harness.' + m)\n"
+        "print(json.dumps(sorted(m for m in sys.modules if m.split('.')[0] in ('pytest', '_pytest', 'tests', 'benchmarks')"
         " or m.endswith('conftest'))))"
     )
     done = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=120)
@@ -34,8 +34,7 @@ def test_support_loads_without_pytest_a_conftest_or_benchmarks():
     assert json.loads(done.stdout) == []
 
 
-def test_benchmarks_import_from_tests_only_the_support_package():
+def test_benchmarks_never_import_the_tests():
     for path in sorted((REPO / "benchmarks").rglob("*.py")):
         for name in imported_modules(path):
-            if name == "tests" or name.startswith("tests."):
-                assert name.startswith("tests.support"), f"{path.relative_to(REPO)} imports {name}"
+            assert name != "tests" and not name.startswith("tests."), f"{path.relative_to(REPO)} imports {name}"

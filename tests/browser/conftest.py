@@ -24,9 +24,9 @@ import httpx
 import numpy as np
 import pytest
 
-from tests.support.api import LiveAPI, serve_app, stop_app, wait_for_state
-from tests.support.jobs import TINY_JOB
-from tests.support.shapes import write_cube
+from harness.api import LiveAPI, serve_app, stop_app, wait_for_state
+from harness.jobs import TINY_JOB
+from harness.shapes import write_cube
 
 API_KEY = "test-key"
 

@@ -20,12 +20,12 @@ from pathlib import Path
 import httpx
 import numpy as np
 
+from harness import REPO
+from harness.api import serve_app, stop_app, wait_for_state
+from harness.redis_server import start_redis
+from harness.settings import fast_settings
+from harness.workers import WorkerFactory
 from tests.browser.conftest import API_KEY, CHROMIUM_ARGS, chromium_path
-from tests.support import REPO
-from tests.support.api import serve_app, stop_app, wait_for_state
-from tests.support.redis_server import start_redis
-from tests.support.settings import fast_settings
-from tests.support.workers import WorkerFactory
 
 MAX_BYTES = 400 * 1024
 

@@ -7,8 +7,8 @@ from urllib.parse import urlparse
 import pytest
 from playwright.sync_api import expect
 
+from harness.api import serve_app, stop_app
 from tests.browser.conftest import watch_csp
-from tests.support.api import serve_app, stop_app
 
 pytestmark = pytest.mark.slow
 

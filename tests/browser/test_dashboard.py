@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 from playwright.sync_api import expect
 
+from harness.jobs import LONG_JOB, TINY_JOB
 from selfsample.io import read_scan
 from tests.browser.conftest import API_KEY, image_of, pixel_spread
-from tests.support.jobs import LONG_JOB, TINY_JOB
 
 pytestmark = pytest.mark.slow
 

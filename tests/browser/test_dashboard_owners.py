@@ -5,11 +5,11 @@ from __future__ import annotations
 import pytest
 from playwright.sync_api import expect
 
+from harness.api import serve_app, stop_app
+from harness.jobs import TINY_JOB
+from harness.settings import fast_settings
+from harness.shapes import write_cube
 from service.auth import key_id
-from tests.support.api import serve_app, stop_app
-from tests.support.jobs import TINY_JOB
-from tests.support.settings import fast_settings
-from tests.support.shapes import write_cube
 
 pytestmark = pytest.mark.slow
 

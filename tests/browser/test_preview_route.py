@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
+from harness.jobs import LONG_JOB
+from harness.shapes import cube_points
 from selfsample.io import read_scan
 from service.routes.preview import MAX_PREVIEW_POINTS, subsample
-from tests.support.jobs import LONG_JOB
-from tests.support.shapes import cube_points
 
 pytestmark = pytest.mark.slow
 

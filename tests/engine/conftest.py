@@ -1,4 +1,4 @@
-"""Fixtures of the engine tests. Their synthetic clouds are in ``tests/support/shapes.py``."""
+"""Fixtures of the engine tests. Their synthetic clouds are in ``harness/shapes.py``."""
 
 from __future__ import annotations
 

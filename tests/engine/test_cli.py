@@ -9,7 +9,7 @@ import numpy as np
 import plyfile
 import pytest
 
-from tests.support.shapes import cube_surface
+from harness.shapes import cube_surface
 
 
 def selfsample(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:

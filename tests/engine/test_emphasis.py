@@ -2,10 +2,10 @@
 
 import numpy as np
 
+from harness.shapes import cube_surface
 from selfsample.emphasis import edge_weighted_subset
 from selfsample.labels import label_points
 from selfsample.params import Mode
-from tests.support.shapes import cube_surface
 
 
 def kept_rates(points: np.ndarray, kept: np.ndarray) -> tuple[float, float]:

@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 
 import selfsample.orient as orient
+from harness.shapes import cube_surface
 from selfsample.io import PointCloud
 from selfsample.labels import estimate_normals
 from selfsample.orient import orient_normals
 from selfsample.params import JobParams
 from selfsample.pipeline import consolidate
-from tests.support.shapes import cube_surface
 
 N = 3000
 

@@ -2,8 +2,8 @@
 
 import numpy as np
 
+from harness.shapes import cube_surface
 from selfsample.outliers import MAX_SHARE, drop_outliers, inlier_mask
-from tests.support.shapes import cube_surface
 
 
 def sphere(n: int, rng: np.random.Generator) -> np.ndarray:

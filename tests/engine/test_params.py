@@ -103,3 +103,12 @@ def test_with_positives_to_spare_the_default_target_is_four_sources_or_what_the_
 
 def test_the_default_target_is_never_smaller_than_the_source():
     assert default_target_size(10_000, 2048, 300, 0.6, 0.2) == 2048
+
+
+def test_the_default_output_is_4x_the_input_up_to_a_million_points_and_never_fewer_than_the_input():
+    from selfsample.params import default_output_points
+
+    assert default_output_points(20_000) == 80_000
+    assert default_output_points(250_000) == 1_000_000
+    assert default_output_points(505_000) == 1_000_000
+    assert default_output_points(5_000_000) == 5_000_000

@@ -5,10 +5,10 @@ import pytest
 import torch
 from scipy.spatial import cKDTree
 
+from harness.shapes import cube_surface
 from selfsample.patches import PatchSampler, make_sampler
 from selfsample.sampling import SubsetSampler
 from selfsample.train import TrainConfig, Trainer
-from tests.support.shapes import cube_surface
 
 
 def _cube(n: int = 6000) -> tuple[np.ndarray, np.ndarray]:

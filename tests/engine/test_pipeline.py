@@ -8,12 +8,12 @@ points that lie near the cube's 12 edges.
 import numpy as np
 import pytest
 
-from selfsample.events import Stage, StopReason
+from harness.shapes import cube_distance, cube_surface, near_edge_share
+from selfsample.events import Stage, Step, StopReason
 from selfsample.io import PointCloud
 from selfsample.labels import label_points
 from selfsample.params import JobParams, Mode
 from selfsample.pipeline import consolidate, post_filter_output
-from tests.support.shapes import cube_distance, cube_surface, near_edge_share
 
 NOISE = 0.02
 # Enough to pass with a margin (at 120 on fp32 with SUBSET: mean distance 0.60x the input's
@@ -55,12 +55,18 @@ def test_denoise_brings_points_closer_to_the_true_surface(noisy_cube):
     stages = [e.stage for e in events]
     assert stages[0] is Stage.preparing and stages[-1] is Stage.done
     assert Stage.training in stages and Stage.synthesising in stages
+    steps = [e.step for e in events if e.step is not None]
+    order = [Step.outliers, Step.labels, Step.training, Step.synthesis, Step.post_filter, Step.orientation]
+    assert [s for i, s in enumerate(steps) if i == 0 or steps[i - 1] is not s] == order
+    for step in order:
+        shares = [e.step_fraction for e in events if e.step is step]
+        assert shares == sorted(shares) and shares[-1] == 1.0, (step, shares)
 
 
 def test_sharp_mode_puts_more_points_on_edges_and_stays_on_the_surface(noisy_cube):
     # The mechanism at the lamp demo's strong bias (p_T 0.85): targets rich in
     # sharp points pull the output to the edges. The default's gentler 0.6 is
-    # judged on the benchmark's learning curves (README), where it concentrates
+    # judged on the benchmark's learning curves (docs/method.md), where it concentrates
     # less and scores higher.
     result, _ = run(noisy_cube, "sharp", TRAIN_ITERATIONS, p_target=0.85, subset_size=SUBSET)
     assert result.balanced

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
+from harness.shapes import cube_distance, cube_surface
 from selfsample.postfilter import bilateral_filter
-from tests.support.shapes import cube_distance, cube_surface
 
 
 def noisy_sphere(n: int, noise: float, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from tests.support.shapes import cube_surface
+from harness.shapes import cube_surface
 
 
 def test_strays_far_from_every_input_point_are_removed():

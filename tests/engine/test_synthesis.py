@@ -1,10 +1,10 @@
 import numpy as np
 import torch
 
+from harness.shapes import cube_surface
 from selfsample.network import Generator
 from selfsample.sampling import SubsetSampler
 from selfsample.synthesis import synthesise
-from tests.support.shapes import cube_surface
 
 
 def test_synthesis_returns_exactly_the_requested_count_in_chunks():

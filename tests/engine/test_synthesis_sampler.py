@@ -7,10 +7,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from harness.shapes import cube_surface
 from selfsample.io import PointCloud
 from selfsample.params import JobParams
 from selfsample.pipeline import prepare
-from tests.support.shapes import cube_surface
 
 
 def _prepared(n: int, **params):

@@ -7,9 +7,10 @@ import numpy as np
 import pytest
 import torch
 
+from harness.shapes import cube_surface
+from selfsample.checkpoints import CHECKPOINT_VERSION, UnsafeCheckpoint
 from selfsample.events import Stage, StopReason
-from selfsample.train import CHECKPOINT_VERSION, TrainConfig, Trainer, UnsafeCheckpoint, pick_device
-from tests.support.shapes import cube_surface
+from selfsample.train import TrainConfig, Trainer, pick_device
 
 
 def config(**over) -> TrainConfig:

@@ -4,7 +4,7 @@ They reuse the shared ones (a real redis-server on a free port, real
 ``rq worker`` processes, uvicorn on a free port) and add what faults need:
 a Redis with the compose file's AOF persistence that can be restarted on the
 same port and data. An API in its own process that can be killed is
-``tests.support.api.api_process``.
+``harness.api.api_process``.
 """
 
 from __future__ import annotations
@@ -13,9 +13,9 @@ from collections.abc import Iterator
 
 import pytest
 
+from harness.ports import free_port
+from harness.redis_server import PersistentRedis
 from tests.service.conftest import api  # noqa: F401  (the fixture, for these modules too)
-from tests.support.ports import free_port
-from tests.support.redis_server import PersistentRedis
 
 
 @pytest.fixture(scope="module")

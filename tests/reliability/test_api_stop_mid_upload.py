@@ -18,11 +18,11 @@ from pathlib import Path
 import pytest
 from redis import Redis
 
-from tests.support.api import api_process
-from tests.support.files import tree
-from tests.support.jobs import TINY_JOB
-from tests.support.shapes import cube_points
-from tests.support.waiting import wait_until
+from harness.api import api_process
+from harness.files import tree
+from harness.jobs import TINY_JOB
+from harness.shapes import cube_points
+from harness.waiting import wait_until
 from worker import queue as jobqueue
 
 pytestmark = pytest.mark.slow

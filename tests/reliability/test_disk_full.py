@@ -15,12 +15,12 @@ from pathlib import Path
 
 import pytest
 
-from tests.support.api import serve_app, stop_app, wait_for_state
-from tests.support.files import tree
-from tests.support.jobs import TINY_JOB
-from tests.support.settings import fast_settings
-from tests.support.shapes import write_cube
-from tests.support.workers import WorkerFactory
+from harness.api import serve_app, stop_app, wait_for_state
+from harness.files import tree
+from harness.jobs import TINY_JOB
+from harness.settings import fast_settings
+from harness.shapes import write_cube
+from harness.workers import WorkerFactory
 
 pytestmark = pytest.mark.slow
 

@@ -6,11 +6,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from harness.api import wait_for_state
+from harness.jobs import TINY_JOB
+from harness.shapes import cube_points
+from harness.waiting import wait_until
 from selfsample.io import write_scan
-from tests.support.api import wait_for_state
-from tests.support.jobs import TINY_JOB
-from tests.support.shapes import cube_points
-from tests.support.waiting import wait_until
 
 pytestmark = pytest.mark.slow
 

@@ -18,8 +18,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from benchmarks.reliability.corpus import HOSTILE_NAMES, MUTATIONS, multipart, seeds, with_extension
-from tests.support.files import tree
-from tests.support.jobs import TINY_JOB
+from harness.files import tree
+from harness.jobs import TINY_JOB
 
 SEEDS = seeds()
 EXAMPLES = settings(
@@ -54,7 +54,7 @@ def check_outcome(api, client, response, before: list[str]) -> None:
     job_id = response.json()["id"]
     assert JOB_ID.fullmatch(job_id)
     new = sorted(set(tree(api.storage_root)) - set(before))
-    assert len(new) == 1 and re.fullmatch(rf"jobs/{job_id}/input\.(ply|xyz)", new[0]), new
+    assert len(new) == 1 and re.fullmatch(rf"jobs/{job_id}/input\.(ply|xyz|las|laz|e57|obj|off)", new[0]), new
     assert client.delete(f"/v1/jobs/{job_id}").status_code == 204
 
 

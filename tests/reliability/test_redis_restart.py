@@ -12,10 +12,10 @@ import time
 
 import pytest
 
-from tests.support.jobs import TINY_JOB
-from tests.support.settings import fast_settings
-from tests.support.shapes import write_cube
-from tests.support.waiting import wait_until
+from harness.jobs import TINY_JOB
+from harness.settings import fast_settings
+from harness.shapes import write_cube
+from harness.waiting import wait_until
 
 pytestmark = pytest.mark.slow
 

@@ -16,12 +16,12 @@ from pathlib import Path
 import httpx
 import pytest
 
+from harness.api import serve_app, stop_app
+from harness.jobs import TINY_JOB
+from harness.settings import fast_settings
+from harness.shapes import cube_points, write_cube
 from selfsample.io import write_scan
 from service.auth import key_id, matches_any
-from tests.support.api import serve_app, stop_app
-from tests.support.jobs import TINY_JOB
-from tests.support.settings import fast_settings
-from tests.support.shapes import cube_points, write_cube
 
 PUBLIC = {("get", "/healthz"), ("get", "/readyz"), ("get", "/metrics"), ("get", "/dashboard/params.json")}
 """Probes and the form's field list: load balancers and Prometheus hold no key, and none shows job data."""

@@ -15,8 +15,8 @@ import random
 import pytest
 
 from benchmarks.reliability.chaos import CHAOS_JOB, STAGES, Chaos
-from tests.support.settings import fast_settings
-from tests.support.shapes import write_cube
+from harness.settings import fast_settings
+from harness.shapes import write_cube
 
 pytestmark = pytest.mark.slow
 

@@ -1,6 +1,6 @@
 """A live API: ``create_app`` served by uvicorn on a loopback port, spoken to over real HTTP.
 
-The helpers (``serve_app``, ``stop_app``, ``wait_for_state``) are in ``tests/support/api.py``.
+The helpers (``serve_app``, ``stop_app``, ``wait_for_state``) are in ``harness/api.py``.
 """
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ from collections.abc import Iterator
 
 import pytest
 
-from tests.support.api import LiveAPI, serve_app, stop_app
+from harness.api import LiveAPI, serve_app, stop_app
 
 
 @pytest.fixture(scope="module")

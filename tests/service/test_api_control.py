@@ -7,10 +7,10 @@ from __future__ import annotations
 
 import pytest
 
-from tests.support.api import wait_for_state
-from tests.support.jobs import TINY_JOB
-from tests.support.shapes import write_cube
-from tests.support.waiting import wait_until
+from harness.api import wait_for_state
+from harness.jobs import TINY_JOB
+from harness.shapes import write_cube
+from harness.waiting import wait_until
 
 LONG_JOB = {**TINY_JOB, "max_iterations": "5000", "time_budget": "300"}
 

@@ -6,11 +6,11 @@ import os
 
 import pytest
 
-from tests.support.api import serve_app, stop_app
-from tests.support.jobs import TINY_JOB
-from tests.support.ports import free_port
-from tests.support.settings import fast_settings
-from tests.support.shapes import write_cube
+from harness.api import serve_app, stop_app
+from harness.jobs import TINY_JOB
+from harness.ports import free_port
+from harness.settings import fast_settings
+from harness.shapes import write_cube
 
 
 @pytest.fixture(scope="module")
@@ -61,7 +61,7 @@ def test_api_process_never_imports_torch(tmp_path):
     import subprocess
     import sys
 
-    from tests.support import REPO
+    from harness import REPO
 
     code = (
         "import sys\n"

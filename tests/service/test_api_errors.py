@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import pytest
 
-from tests.support.api import serve_app, stop_app
-from tests.support.jobs import TINY_JOB
-from tests.support.shapes import write_cube
+from harness.api import serve_app, stop_app
+from harness.jobs import TINY_JOB
+from harness.shapes import write_cube
 
 PROBLEM = "application/problem+json"
 

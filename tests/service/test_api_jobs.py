@@ -9,9 +9,9 @@ import numpy as np
 import plyfile
 import pytest
 
-from tests.support.api import wait_for_state
-from tests.support.jobs import TINY_JOB
-from tests.support.shapes import cube_points, write_cube
+from harness.api import wait_for_state
+from harness.jobs import TINY_JOB
+from harness.shapes import cube_points, write_cube
 
 pytestmark = pytest.mark.slow
 

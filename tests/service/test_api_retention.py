@@ -10,10 +10,10 @@ from __future__ import annotations
 import pytest
 from redis import Redis
 
-from tests.support.api import wait_for_state
-from tests.support.jobs import TINY_JOB
-from tests.support.settings import fast_settings
-from tests.support.shapes import write_cube
+from harness.api import wait_for_state
+from harness.jobs import TINY_JOB
+from harness.settings import fast_settings
+from harness.shapes import write_cube
 from worker.records import JobRecords
 from worker.retention import DAY, sweep
 from worker.storage import open_storage

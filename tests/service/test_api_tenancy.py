@@ -12,12 +12,12 @@ import re
 
 import pytest
 
+from harness.api import serve_app, stop_app, wait_for_state
+from harness.jobs import TINY_JOB
+from harness.settings import fast_settings
+from harness.shapes import write_cube
+from harness.waiting import wait_until
 from service.auth import key_id
-from tests.support.api import serve_app, stop_app, wait_for_state
-from tests.support.jobs import TINY_JOB
-from tests.support.settings import fast_settings
-from tests.support.shapes import write_cube
-from tests.support.waiting import wait_until
 
 OWNER, OTHER, ADMIN = "key-a", "key-b", "key-admin"
 LONG_JOB = {**TINY_JOB, "max_iterations": "5000", "time_budget": "300"}

@@ -7,8 +7,8 @@ import os
 import numpy as np
 import pytest
 
-from tests.support.jobs import TINY_JOB
-from tests.support.shapes import cube_points, write_cube
+from harness.jobs import TINY_JOB
+from harness.shapes import cube_points, write_cube
 
 
 def _files(api) -> list[str]:
@@ -51,7 +51,9 @@ def _reason(response) -> str:
     [
         ("empty.ply", b"", "empty"),
         ("garbage.ply", b"this is not a ply file\n" * 50, "ply"),
-        ("cube.obj", b"v 0 0 0\n" * 200, "unknown scan format"),
+        ("cube.dwg", b"AC1032\x00\x01" * 200, "unknown scan format"),
+        ("cube.obj", b"v 0 0 0\n" * 200, "identical"),
+        ("cut.las", b"LASF" + b"\x00" * 50, "LAS"),
         ("few.xyz", b"0 0 0\n1 1 1\n2 2 3\n", "points"),
         ("words.xyz", b"1 2 3\nfour five six\n" * 100, "line"),
         ("nan.xyz", b"1 2 3\n" * 150 + b"nan 2 3\n", "finite"),

@@ -13,11 +13,11 @@ import uvicorn
 from starlette.requests import Request
 from starlette.responses import Response
 
+from harness.jobs import TINY_JOB
+from harness.ports import free_port
+from harness.shapes import write_cube
+from harness.waiting import wait_until
 from service.client import POLL_CEILING, POLL_DEFAULT, POLL_FLOOR, ApiError, SelfsampleClient, poll_delay
-from tests.support.jobs import TINY_JOB
-from tests.support.ports import free_port
-from tests.support.shapes import write_cube
-from tests.support.waiting import wait_until
 
 
 class LossyProxy:

@@ -10,11 +10,11 @@ import httpx
 import pytest
 import uvicorn
 
+from harness.jobs import TINY_JOB
+from harness.ports import free_port
+from harness.shapes import write_cube
+from harness.waiting import wait_until
 from service.client import ChecksumMismatch, SelfsampleClient
-from tests.support.jobs import TINY_JOB
-from tests.support.ports import free_port
-from tests.support.shapes import write_cube
-from tests.support.waiting import wait_until
 
 pytestmark = pytest.mark.slow
 

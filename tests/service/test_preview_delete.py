@@ -15,11 +15,11 @@ from pathlib import Path
 import httpx
 import pytest
 
+from harness.api import LiveAPI, serve_app, stop_app
+from harness.jobs import TINY_JOB
+from harness.shapes import write_cube
 from service.app import create_app
 from service.routes import preview
-from tests.support.api import LiveAPI, serve_app, stop_app
-from tests.support.jobs import TINY_JOB
-from tests.support.shapes import write_cube
 from worker.storage import Storage
 
 

@@ -18,11 +18,11 @@ from pathlib import Path
 import httpx
 import pytest
 
-from tests.support.jobs import LONG_JOB
-from tests.support.ports import free_port
-from tests.support.settings import fast_settings, subprocess_env
-from tests.support.shapes import write_cube
-from tests.support.waiting import wait_until
+from harness.jobs import LONG_JOB
+from harness.ports import free_port
+from harness.settings import fast_settings, subprocess_env
+from harness.shapes import write_cube
+from harness.waiting import wait_until
 from worker import lifeline
 
 pytestmark = [

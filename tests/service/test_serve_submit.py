@@ -14,11 +14,11 @@ import numpy as np
 import plyfile
 import pytest
 
-from tests.support import REPO
-from tests.support.ports import free_port
-from tests.support.settings import fast_settings, subprocess_env
-from tests.support.shapes import write_cube
-from tests.support.waiting import wait_until
+from harness import REPO
+from harness.ports import free_port
+from harness.settings import fast_settings, subprocess_env
+from harness.shapes import write_cube
+from harness.waiting import wait_until
 
 pytestmark = pytest.mark.slow
 

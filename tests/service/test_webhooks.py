@@ -13,16 +13,16 @@ from collections.abc import Iterator
 import pytest
 from redis import Redis
 
+from harness import REPO
+from harness.api import serve_app, stop_app
+from harness.jobs import TINY_JOB
+from harness.settings import fast_settings
+from harness.shapes import cube_points, write_cube
+from harness.waiting import wait_until
+from harness.webhook_receiver import Listener, Receiver
+from harness.workers import WorkerFactory
 from selfsample.io import write_scan
 from service.cli import main as selfsample_main
-from tests.support import REPO
-from tests.support.api import serve_app, stop_app
-from tests.support.jobs import TINY_JOB
-from tests.support.settings import fast_settings
-from tests.support.shapes import cube_points, write_cube
-from tests.support.waiting import wait_until
-from tests.support.webhook_receiver import Listener, Receiver
-from tests.support.workers import WorkerFactory
 
 SECRET = "deployment-webhook-secret-1"
 

@@ -16,10 +16,10 @@ import uuid
 import pytest
 from redis import Redis
 
+from harness.jobs import TINY_JOB
+from harness.shapes import write_cube
+from harness.waiting import wait_until
 from selfsample.params import JobParams
-from tests.support.jobs import TINY_JOB
-from tests.support.shapes import write_cube
-from tests.support.waiting import wait_until
 from worker.keys import CHECKPOINT, job_key
 from worker.records import JobRecords, JobState
 from worker.storage import open_storage

@@ -12,8 +12,8 @@ import uuid
 import pytest
 from rq.timeouts import JobTimeoutException, UnixSignalDeathPenalty
 
+from harness.settings import fast_settings
 from selfsample.events import ProgressEvent, Stage, StopReason, training_progress
-from tests.support.settings import fast_settings
 from worker.progress import JobReporter, progress_dict
 from worker.records import JobRecords, JobState
 from worker.storage import LocalStorage

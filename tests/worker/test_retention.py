@@ -16,9 +16,9 @@ import uuid
 import pytest
 from redis import Redis
 
-from tests.support import REPO
-from tests.support.settings import fast_settings, subprocess_env
-from tests.support.waiting import wait_until
+from harness import REPO
+from harness.settings import fast_settings, subprocess_env
+from harness.waiting import wait_until
 from worker.keys import job_key
 from worker.records import ACTIVE_STATES, JobRecords, JobState
 from worker.retention import (
@@ -122,7 +122,7 @@ def test_a_job_whose_files_cannot_be_removed_keeps_its_record_for_the_next_sweep
     import boto3
     from botocore.config import Config
 
-    from tests.support.ports import free_port
+    from harness.ports import free_port
     from worker.storage_s3 import S3Storage
 
     job_id = _job(records, storage)

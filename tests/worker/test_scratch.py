@@ -8,8 +8,8 @@ import sys
 import time
 from pathlib import Path
 
-from tests.support import REPO
-from tests.support.waiting import wait_until
+from harness import REPO
+from harness.waiting import wait_until
 from worker import scratch
 
 HOLDER = """

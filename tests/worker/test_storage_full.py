@@ -16,11 +16,11 @@ from typing import Any
 
 import pytest
 
+from harness.api import serve_app, stop_app
+from harness.jobs import TINY_JOB
+from harness.settings import fast_settings
+from harness.shapes import write_cube
 from selfsample.params import JobParams
-from tests.support.api import serve_app, stop_app
-from tests.support.jobs import TINY_JOB
-from tests.support.settings import fast_settings
-from tests.support.shapes import write_cube
 from worker.job import JobRun
 from worker.keys import RESULT_PLY, input_name, job_key
 from worker.records import JobRecords, JobState

@@ -22,7 +22,7 @@ import pytest
 
 boto3 = pytest.importorskip("boto3", reason="S3 storage needs boto3 (pip install 'selfsample[s3]')")
 
-from tests.support.s3_server import REGION, SECRET_KEY, SeaweedS3, start_seaweed  # noqa: E402
+from harness.s3_server import REGION, SECRET_KEY, SeaweedS3, start_seaweed  # noqa: E402
 from worker.storage import StorageError, open_storage, probe_writable  # noqa: E402
 from worker.storage_s3 import S3Storage  # noqa: E402
 
@@ -257,13 +257,13 @@ def test_image_commands_run_a_job_whose_files_live_only_in_s3(
     import httpx
     import plyfile
 
-    from tests.support.api import wait_for_state
-    from tests.support.jobs import TINY_JOB
-    from tests.support.ports import free_port
-    from tests.support.settings import fast_settings, subprocess_env
-    from tests.support.shapes import write_cube
-    from tests.support.waiting import wait_until
-    from tests.support.workers import WorkerFactory
+    from harness.api import wait_for_state
+    from harness.jobs import TINY_JOB
+    from harness.ports import free_port
+    from harness.settings import fast_settings, subprocess_env
+    from harness.shapes import write_cube
+    from harness.waiting import wait_until
+    from harness.workers import WorkerFactory
 
     url = f"s3://{bucket}/selfsample"
     api_settings = fast_settings(tmp_path / "api-host", redis_server.url, storage_url=url)

@@ -20,10 +20,10 @@ import pytest
 from pydantic import ValidationError
 from rq.job import Job
 
+from harness.waiting import wait_until
+from harness.webhook_receiver import Listener, Receiver
 from selfsample.params import JobParams
-from tests.support.waiting import wait_until
-from tests.support.webhook_receiver import Listener, Receiver
-from worker import callback_urls, webhooks
+from worker import callback_urls, outbox, webhooks
 from worker.records import JobRecords, JobState
 from worker.settings import Settings, get_settings
 
@@ -413,7 +413,7 @@ def test_a_try_whose_claimer_died_is_taken_over_once_its_lease_ends(outbox_recor
     outbox_records.conn.zadd(webhooks.outbox_key(outbox_records), {job_id: time.time()})  # the lease ends
     assert webhooks.drain(outbox_records, settings()) == 1
     assert outbox_records.get(job_id).webhook["status"] == "delivered" and len(receiver.posts()) == 1
-    assert not webhooks._settle(outbox_records, stale, None), "the dead claimer's token no longer settles anything"
+    assert not outbox._settle(outbox_records, stale, None), "the dead claimer's token no longer settles anything"
 
 
 def test_a_job_deleted_while_its_notice_waits_is_not_announced(outbox_records, receiver):

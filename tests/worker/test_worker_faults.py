@@ -15,10 +15,10 @@ from pathlib import Path
 import pytest
 from redis import Redis
 
+from harness.jobs import LONG_JOB, TINY_JOB
+from harness.shapes import write_cube
+from harness.waiting import wait_until
 from selfsample.params import JobParams
-from tests.support.jobs import LONG_JOB, TINY_JOB
-from tests.support.shapes import write_cube
-from tests.support.waiting import wait_until
 from worker.keys import CHECKPOINT, job_key
 from worker.records import JobRecords, JobState
 from worker.storage import open_storage
@@ -169,8 +169,8 @@ def test_worker_parent_never_loads_torch(stack, service_settings, workers, tmp_p
 
 def test_job_past_the_timeout_fails_with_a_reason(service_settings, tmp_path_factory, redis_server):
     """The settings' job_timeout applies (not RQ's 180 s), and the record says what happened."""
-    from tests.support.settings import fast_settings
-    from tests.support.workers import WorkerFactory
+    from harness.settings import fast_settings
+    from harness.workers import WorkerFactory
 
     settings = fast_settings(
         tmp_path_factory.mktemp("timeout"), redis_server.url, job_timeout=4, queue_name="short", max_retries=0

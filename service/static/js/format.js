@@ -108,6 +108,8 @@ export function jobView(job) {
     elapsed: p.elapsed ?? null,
     remaining: p.remaining ?? null,
     stage: p.stage || null,
+    step: p.step || null,
+    stepFraction: p.step_fraction ?? null,
     stopReason: p.stop_reason || result.stop_reason || null,
     message: p.message || null,
     error: job.error ? (typeof job.error === "string" ? job.error : job.error.message || JSON.stringify(job.error)) : null,
@@ -121,15 +123,36 @@ export function jobView(job) {
   };
 }
 
-// Share of the work done, for the progress bar: training is most of it;
-// a job that finished reads 100% whatever its iteration count.
+// Names of the engine's steps, as the dashboard shows them.
+export const STEP_LABELS = {
+  reading: "reading",
+  outliers: "outlier removal",
+  labels: "labels",
+  training: "training",
+  synthesis: "synthesis",
+  post_filter: "post-filter",
+  orientation: "orientation",
+  writing: "writing",
+};
+
+// The step under way and the share of its own limit, e.g. "synthesis 40%".
+export function stepText(v) {
+  if (!v.step || !ACTIVE_STATES.includes(v.state)) return "";
+  const name = STEP_LABELS[v.step] || v.step;
+  return v.stepFraction !== null ? `${name} ${Math.round(100 * v.stepFraction)}%` : name;
+}
+
+// Share of the bar to fill: a finished job is full, a running one shows
+// the share of its current step's own limit (training: the larger of its
+// time and iteration shares, since whichever limit comes first ends it).
 export function progressFraction(v) {
   if (v.state === "succeeded") return 1;
   if (v.state === "queued") return 0;
-  if (v.state === "synthesising") return 0.97;
   const byIter = v.maxIterations ? v.iteration / v.maxIterations : 0;
   // a stopped job's time estimate means nothing any more: show how far it got
   if (v.state === "failed" || v.state === "canceled") return Math.min(1, byIter);
+  if (v.stepFraction !== null) return Math.max(0, Math.min(1, v.stepFraction));
+  if (v.state === "synthesising") return 0.97;
   let byTime = 0;
   if (v.elapsed !== null && v.remaining !== null && v.elapsed + v.remaining > 0) {
     byTime = v.elapsed / (v.elapsed + v.remaining);

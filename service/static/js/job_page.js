@@ -6,6 +6,7 @@ import { TrainingChart } from "./chart.js";
 import {
   ACTIVE_STATES,
   STOP_REASONS,
+  stepText,
   TERMINAL_STATES,
   absoluteTime,
   count,
@@ -127,8 +128,8 @@ export function renderJobPage(root, { id, navigate, showError }) {
     errorBox.textContent = v.state === "failed" ? `This job failed: ${v.error || "the worker gave no reason"}` : v.error || "";
     const stop = v.stopReason ? STOP_REASONS[v.stopReason] || v.stopReason : active ? "still running" : "–";
     stats.replaceChildren(
-      stat("Stage", "stat-stage", v.stage || v.state),
-      stat("Iteration", "stat-iteration", v.maxIterations ? `${count(v.iteration)} / ${count(v.maxIterations)}` : count(v.iteration)),
+      stat("Stage", "stat-stage", stepText(v) || v.stage || v.state),
+      stat("Iteration", "stat-iteration", count(v.iteration)),
       stat("Loss", "stat-loss", number(v.loss ?? lastEval?.loss)),
       stat("Novelty", "stat-novelty", number(v.novelty ?? lastEval?.novelty)),
       stat("Elapsed", "stat-elapsed", duration(v.elapsed)),

@@ -18,6 +18,7 @@ import {
   el,
   jobView,
   progressFraction,
+  stepText,
   relativeTime,
 } from "./format.js";
 
@@ -57,7 +58,7 @@ export function showsOwners(scope, items) {
 
 function row(job, onOpen, withOwner) {
   const v = jobView(job);
-  const iter = v.maxIterations ? `${count(v.iteration)} / ${count(v.maxIterations)}` : "";
+  const iter = stepText(v) || (v.iteration ? `${count(v.iteration)} iterations` : "");
   let times = duration(v.elapsed);
   if (v.state === "queued") times = "waiting";
   else if (ACTIVE_STATES.includes(v.state)) {

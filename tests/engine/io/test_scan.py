@@ -8,7 +8,16 @@ import os
 import numpy as np
 import pytest
 
-from selfsample.io import MIN_POINTS, PointCloud, ScanError, read_scan, scan_format, write_scan
+from selfsample.io import (
+    MIN_POINTS,
+    PointCloud,
+    ScanError,
+    detect_format,
+    output_format,
+    read_scan,
+    scan_format,
+    write_scan,
+)
 from tests.engine.io.scans import N, cloud, expect_error, write_ply
 
 
@@ -29,16 +38,37 @@ def test_empty_file_is_reported_empty(tmp_path):
     expect_error(path, "empty")
 
 
-def test_unknown_extension_is_rejected_with_the_known_ones(tmp_path):
-    path = tmp_path / "scan.obj"
-    path.write_text("v 0 0 0\n")
-    expect_error(path, "unknown scan format", ".obj", ".ply", ".xyz")
+def test_unknown_extension_with_binary_content_is_rejected_with_the_known_ones(tmp_path):
+    path = tmp_path / "scan.dwg"
+    path.write_bytes(b"AC1032\x00\x01" * 100)
+    expect_error(path, "unknown scan format", ".dwg", ".ply", ".xyz", ".las", ".e57", ".obj", ".off")
+
+
+def test_unknown_extension_with_text_content_is_read_as_xyz(tmp_path):
+    path = tmp_path / "scan.dat"
+    np.savetxt(path, cloud())
+    assert detect_format(path) == "xyz" and len(read_scan(path)) == N
+
+
+def test_content_decides_over_the_name(tmp_path):
+    ply = tmp_path / "scan.ply"
+    write_ply(ply, cloud())
+    disguised = tmp_path / "scan.xyz"
+    disguised.write_bytes(ply.read_bytes())
+    assert detect_format(disguised) == "ply" and len(read_scan(disguised)) == N
+    assert detect_format(disguised, name="upload.bin") == "ply"
 
 
 def test_unknown_fmt_is_rejected(tmp_path):
     path = tmp_path / "scan.xyz"
     np.savetxt(path, cloud())
-    expect_error(path, "unknown scan format", "las", fmt="las")
+    expect_error(path, "unknown scan format", "dwg", fmt="dwg")
+
+
+def test_read_only_formats_cannot_be_written(tmp_path):
+    with pytest.raises(ScanError, match="read-only"):
+        write_scan(tmp_path / "out.las", cloud())
+    assert output_format("out.PLY") == "ply" and not (tmp_path / "out.las").exists()
 
 
 def test_unreadable_file_is_a_scan_error(tmp_path):

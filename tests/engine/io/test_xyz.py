@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from selfsample.io import ScanError, read_scan, write_scan
-from tests.engine.io.scans import N, cloud, expect_error, unit_normals, write_ply
+from tests.engine.io.scans import N, cloud, expect_error, unit_normals
 
 
 @pytest.mark.parametrize("sep", [" ", "\t", ",", ", "], ids=["space", "tab", "comma", "comma_space"])
@@ -109,7 +109,7 @@ def test_nan_coordinates_in_xyz_name_the_line(tmp_path):
 
 def test_binary_data_named_xyz_is_not_text(tmp_path):
     path = tmp_path / "binary.xyz"
-    write_ply(path, cloud())  # a binary PLY with the wrong extension
+    path.write_bytes(b"1 2 3\n\x00\x9f\x01" * 200)  # no format's magic bytes (a PLY would be read as one)
     expect_error(path, "not a text file")
 
 

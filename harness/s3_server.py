@@ -20,7 +20,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from tests.support.ports import free_ports
+from harness.ports import free_ports
 
 ACCESS_KEY = "selfsample-test"
 SECRET_KEY = "selfsample-test-secret"

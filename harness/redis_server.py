@@ -20,9 +20,9 @@ from pathlib import Path
 
 from redis import Redis
 
+from harness.ports import free_port
+from harness.waiting import wait_until
 from service.serve import redis_binary
-from tests.support.ports import free_port
-from tests.support.waiting import wait_until
 
 REDIS_PERSISTENCE = ["--appendonly", "yes", "--appendfsync", "everysec", "--maxmemory-policy", "noeviction"]
 """What docker-compose.yml runs Redis with."""

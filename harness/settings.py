@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from tests.support import REPO
+from harness import REPO
 
 
 def fast_settings(tmp: Path, redis_url: str, **overrides):

@@ -20,9 +20,9 @@ from pathlib import Path
 import httpx
 import uvicorn
 
-from tests.support.ports import free_port
-from tests.support.settings import subprocess_env
-from tests.support.waiting import wait_until
+from harness.ports import free_port
+from harness.settings import subprocess_env
+from harness.waiting import wait_until
 
 
 @dataclass

@@ -16,8 +16,8 @@ from pathlib import Path
 
 from redis import Redis
 
-from tests.support.settings import subprocess_env
-from tests.support.waiting import wait_until
+from harness.settings import subprocess_env
+from harness.waiting import wait_until
 
 
 @dataclass

@@ -1,0 +1,108 @@
+"""E57 scans (ASTM E57), through ``pye57`` (libE57Format): every scan, merged in the file's frame.
+
+An E57 file holds any number of scans, each in its own frame with a pose
+(a rotation quaternion w x y z and a translation) that places it in the
+file's frame. All of them are read, each pose applied (``p' = R p + t``),
+and the points concatenated; the cloud's ``scans`` says how many were
+merged. Invalid points (``cartesianInvalidState`` set) are dropped; a scan
+in spherical coordinates is converted first.
+
+The library believes each scan's declared point count (it allocates its
+buffers up front), so the counts are bounded by ``max_points`` and by the
+bytes in the file before anything is read.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pye57
+from pye57 import libe57
+
+from selfsample.io.cloud import PointCloud, ScanError, check_finite
+
+E57_SUFFIXES = (".e57",)
+E57_MAGIC = b"ASTM-E57"
+
+_MAX_POINTS_PER_BYTE = 16  # bit-packed coordinates take at least a few bits a point
+
+
+def read_e57(path: Path, max_points: int | None) -> PointCloud:
+    """Every scan of an E57 file, each moved by its pose into the file's frame, as one cloud."""
+    with open(path, "rb") as stream:
+        head = stream.read(len(E57_MAGIC))
+    if head != E57_MAGIC:
+        raise ScanError(f"{path.name}: not a readable E57 file (it does not start with 'ASTM-E57')")
+    try:
+        e57 = pye57.E57.__new__(pye57.E57)  # not E57(): its error path names a Windows-only exception
+        e57.path = str(path)
+        e57.image_file = libe57.ImageFile(str(path), "r")
+        try:
+            parts = _read_scans(path, e57, max_points)
+        finally:
+            e57.close()
+    except ScanError:
+        raise
+    except Exception as exc:  # libE57Format (C++) and pye57 raise E57Exception, ValueError, bare Exception
+        raise ScanError(f"{path.name}: not a readable E57 file ({_reason(path, exc)})") from None
+    if not parts:
+        raise ScanError(f"{path.name}: the E57 file holds no scans")
+    points = np.concatenate(parts) if len(parts) > 1 else parts[0]
+    check_finite(path.name, points, lambda i: f"point {i} of the merged scans")
+    return PointCloud(points=points, scans=len(parts))
+
+
+def _read_scans(path: Path, e57: Any, max_points: int | None) -> list[np.ndarray]:
+    count = int(e57.scan_count)
+    headers = [e57.get_header(i) for i in range(count)]
+    declared = sum(int(h.point_count) for h in headers)
+    if max_points is not None and declared > max_points:
+        raise ScanError(f"{path.name}: {declared} points in {count} scans is more than the maximum of {max_points}")
+    size = path.stat().st_size
+    if declared > _MAX_POINTS_PER_BYTE * size:
+        raise ScanError(
+            f"{path.name}: the file is truncated or its header is wrong: it declares {declared} points in {size} bytes"
+        )
+    parts = []
+    for index, header in enumerate(headers):
+        data = e57.read_scan(index, ignore_missing_fields=True, transform=False)
+        local = np.column_stack([np.asarray(data[c], dtype=np.float64) for c in _cartesian(data)])
+        parts.append(_to_file_frame(path, index, local, header))
+    return parts
+
+
+def _cartesian(data: dict[str, np.ndarray]) -> tuple[str, str, str]:
+    """The x y z fields, converting spherical (range, azimuth, elevation) ones in place."""
+    if "cartesianX" in data:
+        return "cartesianX", "cartesianY", "cartesianZ"
+    r, az, el = (np.asarray(data[c], np.float64) for c in ("sphericalRange", "sphericalAzimuth", "sphericalElevation"))
+    data["x"], data["y"], data["z"] = r * np.cos(el) * np.cos(az), r * np.cos(el) * np.sin(az), r * np.sin(el)
+    return "x", "y", "z"
+
+
+def _to_file_frame(path: Path, index: int, local: np.ndarray, header: Any) -> np.ndarray:
+    """``R p + t`` for the scan's pose (none: the identity)."""
+    if not header.has_pose():
+        return local
+    w, x, y, z = (float(v) for v in header.rotation)
+    t = np.asarray(header.translation, dtype=np.float64).reshape(3)
+    norm = np.sqrt(w * w + x * x + y * y + z * z)
+    if not np.isfinite(norm) or norm < 1e-12 or not np.isfinite(t).all():
+        raise ScanError(f"{path.name}: scan {index} has an unusable pose (rotation {[w, x, y, z]}, translation {t})")
+    w, x, y, z = w / norm, x / norm, y / norm, z / norm
+    rotation = np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+    return local @ rotation.T + t
+
+
+def _reason(path: Path, exc: Exception) -> str:
+    text = str(exc).split("****", 1)[0]  # libE57Format's message, before its debug dump
+    text = text.replace(str(path), path.name).strip() or type(exc).__name__
+    return " ".join(text.split())[:200]
