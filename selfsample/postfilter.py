@@ -22,7 +22,6 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from selfsample import tiles as tiling
 
@@ -46,34 +45,22 @@ def bilateral_filter(
     """
     if passes < 0:
         raise ValueError("passes must not be negative")
-    pts = np.ascontiguousarray(points, dtype=np.float64)
-    # CGAL sizes its projection's sphere from the whole cloud it is given;
-    # every tile gets the whole cloud's, so tiles filter alike. Within the
-    # sphere CGAL takes up to k points in its own tree's order, so a point's
-    # result is never exactly the whole cloud's (nor a shuffled cloud's).
-    radius = neighbour_radius(pts) if len(pts) > tiling.TILE_POINTS else 0.0
     rows = tiling.map_tiles(
-        pts, lambda tile: np.hstack(_filter_cloud(tile, passes, radius)), BILATERAL_K, passes + 2, on_tile=on_tile
+        np.ascontiguousarray(points, dtype=np.float64),
+        lambda tile: np.hstack(_filter_cloud(tile, passes)),
+        BILATERAL_K,
+        passes + 2,
+        on_tile=on_tile,
     )
     return rows[:, :3], rows[:, 3:]
 
 
-def neighbour_radius(points: np.ndarray, k: int = BILATERAL_K) -> float:
-    """CGAL's rule for the projection radius: 0.95 of the largest distance
-    from a point to its ``k``-th neighbour."""
-    if len(points) <= k:
-        return 0.0
-    tree = cKDTree(points, balanced_tree=False, compact_nodes=False)
-    far = 0.0
-    for start in range(0, len(points), tiling.QUERY_CHUNK):
-        dist = tree.query(points[start : start + tiling.QUERY_CHUNK], k=[k + 1], workers=-1)[0]
-        far = max(far, float(dist.max()))
-    return 0.95 * far
-
-
-def _filter_cloud(pts: np.ndarray, passes: int, radius: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-    """CGAL's normals, orientation and ``passes`` bilateral projections on one
-    cloud (``radius`` 0: CGAL sizes it from the cloud)."""
+def _filter_cloud(pts: np.ndarray, passes: int) -> tuple[np.ndarray, np.ndarray]:
+    """CGAL's normals, orientation and ``passes`` bilateral projections on
+    one cloud. CGAL sizes its projection's sphere from the cloud it is
+    given (a tile's from the tile) and takes up to k points of it in its
+    own tree's order, so a point's result depends a little on what else
+    the cloud holds: even a shuffled cloud moves differently point by point."""
     from CGAL import CGAL_Point_set_processing_3 as psp
     from CGAL.CGAL_Point_set_3 import Point_set_3
 
@@ -91,11 +78,15 @@ def _filter_cloud(pts: np.ndarray, passes: int, radius: float = 0.0) -> tuple[np
     psp.mst_orient_normals(ps, NORMAL_K)  # marks unorientable points removed ...
     ps.cancel_removals()  # ... which keep their (unoriented) normal here
     for _ in range(passes):
-        psp.bilateral_smooth_point_set(ps, BILATERAL_K, radius, SHARPNESS_ANGLE)
+        psp.bilateral_smooth_point_set(ps, BILATERAL_K, 0.0, SHARPNESS_ANGLE)
     order = np.array([position.get(i) for i in ps.indices()], dtype=np.int64)
     out = np.empty_like(pts)
     normals = np.empty_like(pts)
     out[order] = np.array([(p.x(), p.y(), p.z()) for p in ps.points()], dtype=np.float64).reshape(-1, 3)
     normals[order] = np.array([(n.x(), n.y(), n.z()) for n in ps.normals()], dtype=np.float64).reshape(-1, 3)
+    # A projection CGAL could not weigh comes back as NaN: that point keeps
+    # its place (and no normal) rather than poisoning every later step.
+    bad = ~(np.isfinite(out).all(axis=1) & np.isfinite(normals).all(axis=1))
+    out[bad], normals[bad] = pts[bad], 0.0
     norm = np.linalg.norm(normals, axis=1, keepdims=True)
     return out, normals / np.maximum(norm, 1e-12)

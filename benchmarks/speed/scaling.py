@@ -13,7 +13,8 @@ defaults in a child process of its own, so the figures are that run's:
   post-filter, orientation, writing) from the engine's progress events;
 - the longest silence: the most seconds between two progress events, the
   figure behind "no stage runs for more than 30 s without moving";
-- the child's peak resident set (ru_maxrss);
+- the child's peak resident set (VmHWM; the child reads the scan
+  from a .npy file, so the figure is the method's own);
 - the quality measures of the shape-families benchmark
   (:mod:`benchmarks.quality.evaluate`): sharp-region normal error and mean
   surface distance, for the raw input, the engine's output and CGAL's EAR
@@ -54,7 +55,12 @@ def build(shape: str, points: int) -> Any:
 
 
 def peak_rss_gb() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6  # kB on Linux
+    """This process's peak resident set, from /proc (VmHWM): ru_maxrss after
+    fork and exec can report the parent's peak instead."""
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1e6  # kB
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
 
 
 # ---- children ---------------------------------------------------------------
@@ -67,7 +73,7 @@ def run_engine(shape: str, points: int, out: Path, budget: float | None = None) 
     from selfsample.params import JobParams
     from selfsample.pipeline import consolidate
 
-    case = build(shape, points)
+    scan = np.load(out / f"input-{points}.npy")
     rss_before = peak_rss_gb()
     marks: list[tuple[float, str]] = []
 
@@ -77,7 +83,7 @@ def run_engine(shape: str, points: int, out: Path, budget: float | None = None) 
     start = time.monotonic()
     marks.append((start, "reading"))  # the scan is built in memory: reading is the write below, once
     params = JobParams() if budget is None else JobParams(time_budget=budget)
-    result = consolidate(PointCloud(case.points, None), params, on_event=on_event)
+    result = consolidate(PointCloud(scan, None), params, on_event=on_event)
     path = out / f"engine-{points}.ply"
     t0 = time.monotonic()
     write_scan(path, result.points, result.normals)
@@ -100,9 +106,9 @@ def run_engine(shape: str, points: int, out: Path, budget: float | None = None) 
 def run_ear(shape: str, points: int, out: Path, budget: float | None = None) -> dict[str, Any]:
     from benchmarks.quality.baselines import ear
 
-    case = build(shape, points)
+    scan = np.load(out / f"input-{points}.npy")
     start = time.monotonic()
-    output = ear(case.points, case.target_points, outliers=True)
+    output = ear(scan, 2 * points, outliers=True)  # the families' target: twice the input
     seconds = time.monotonic() - start
     np.save(out / f"ear-{points}.npy", output)
     return {"seconds": seconds, "peak_rss_gb": peak_rss_gb(), "points_out": len(output)}
@@ -155,6 +161,9 @@ def main(argv: list[str] | None = None) -> int:
     table = args.out / "scaling.json"
     rows: dict[str, Any] = json.loads(table.read_text()) if table.exists() else {}
     for n in sizes:
+        # The scan is made here and read by the children, so their peak
+        # memory is the method's own, not the mesh library's.
+        np.save(args.out / f"input-{n}.npy", build(args.shape, n).points)
         row: dict[str, Any] = {"input": {"quality": score(args.shape, n, None)}}
         print(f"{n:,} points: engine ...", flush=True)
         row["engine"] = child("engine", args.shape, n, args.out, args.budget)
