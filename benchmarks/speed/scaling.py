@@ -22,7 +22,8 @@ defaults in a child process of its own, so the figures are that run's:
 
 Results land in ``<out>/scaling.json`` (one row per size and method, kept
 across runs) and ``<out>/SCALING.md`` with a log-log plot of time and peak
-memory against the input size (``<out>/scaling.png``).
+memory against the input size (``<out>/scaling.png``); ``--publish`` also
+writes the page and plot to ``benchmarks/speed/``.
 """
 
 from __future__ import annotations
@@ -150,6 +151,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=Path("bench-out/scaling"))
     ap.add_argument("--budget", type=float, help="training seconds (default: the job default)")
     ap.add_argument("--no-ear", action="store_true", help="skip CGAL's EAR (hours at millions of points)")
+    ap.add_argument("--publish", action="store_true", help="also write the page and plot into benchmarks/speed/")
     ap.add_argument("--child", choices=["engine", "ear"], help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     sizes = [int(s) for s in args.sizes.split(",")]
@@ -177,7 +179,12 @@ def main(argv: list[str] | None = None) -> int:
         table.write_text(json.dumps(rows, indent=1, sort_keys=True))
         print(json.dumps(row, indent=1), flush=True)
     write_report(rows, args.out)
+    if args.publish:
+        write_report(rows, PUBLISHED)
     return 0
+
+
+PUBLISHED = Path(__file__).parent  # benchmarks/speed/SCALING.md and scaling.png
 
 
 def write_report(rows: dict[str, Any], out: Path) -> None:

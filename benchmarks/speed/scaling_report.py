@@ -25,7 +25,8 @@ def markdown(rows: dict[str, Any]) -> str:
         "Made by `python -m benchmarks.speed.scaling` (see its docstring); "
         f"{platform.platform()}, {_cpus()} CPUs. Seconds of wall time per step, from the engine's "
         "progress events; peak RSS of the run's own process; quality against the part's mesh "
-        "(distances are fractions of the bounding-box diagonal).",
+        "(distances are fractions of the bounding-box diagonal); load: the 1-minute load average when the "
+        "row finished, its own work included.",
         "",
         "| part | input points | output points | " + " | ".join(STEPS) + " | total s | longest silence s | "
         "peak RSS GB | EAR s | EAR peak RSS GB | load |",
