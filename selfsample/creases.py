@@ -60,6 +60,8 @@ chunk of queries.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -88,6 +90,8 @@ QUADRIC_RATIO: float | None = 0.75
 NOISE_SAMPLES = 20_000
 #: Queries per chunk: (CHUNK, K, 3) float64 gathers stay near 5 MB.
 CHUNK = 2048
+#: Chunks between two progress reports.
+PROGRESS_CHUNKS = 16
 
 
 def project_to_creases(
@@ -96,6 +100,7 @@ def project_to_creases(
     k: int | None = None,
     normal_k: int | None = None,
     reference: np.ndarray | None = None,
+    on_progress: Callable[[float], None] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """(N, 3) points and (N,) bool ``which`` -> (N, 3) points, and (N,) bool: moved.
 
@@ -112,11 +117,12 @@ def project_to_creases(
         return out, moved
     if reference is not None and len(reference) >= 2 * MIN_SIDE:
         which = np.asarray(which, dtype=bool) & scan_has_crease(reference, points, k, normal_k)
-    for _ in range(ROUNDS):
+    for r in range(ROUNDS):
         queries = np.flatnonzero(np.asarray(which, dtype=bool) & ~moved)
         if len(queries) == 0:
             break
-        done = _one_round(out, queries, k, normal_k)
+        report = None if on_progress is None else (lambda share, r=r: on_progress((r + share) / ROUNDS))
+        done = _one_round(out, queries, k, normal_k, report)
         moved[done] = True
     return out, moved
 
@@ -150,9 +156,16 @@ def noise_width(points: np.ndarray, k: int = NORMAL_K) -> float:
     return float(np.median(np.sqrt(np.maximum(smallest, 0.0) / k)))
 
 
-def _one_round(points: np.ndarray, queries: np.ndarray, k: int, normal_k: int) -> np.ndarray:
+def _one_round(
+    points: np.ndarray,
+    queries: np.ndarray,
+    k: int,
+    normal_k: int,
+    on_progress: Callable[[float], None] | None = None,
+) -> np.ndarray:
     """Project ``queries`` (indices) of ``points`` in place, fits on the cloud as it
-    was at the round's start; returns the indices that moved."""
+    was at the round's start; returns the indices that moved. ``on_progress``
+    hears the share of the round done (the normals count as a tenth)."""
     support = points.copy()
     normals = estimate_normals(support, min(normal_k, len(support)))
     tree = cKDTree(support)
@@ -163,6 +176,8 @@ def _one_round(points: np.ndarray, queries: np.ndarray, k: int, normal_k: int) -
         new, ok = _project(support[q], support[idx], normals[idx], dist[:, -1])
         points[q[ok]] = new[ok]
         done.append(q[ok])
+        if on_progress is not None and (start // CHUNK) % PROGRESS_CHUNKS == 0:
+            on_progress(0.1 + 0.9 * (start + len(q)) / len(queries))
     return np.concatenate(done)
 
 

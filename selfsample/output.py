@@ -151,7 +151,7 @@ def post_filter_output(
     report(Step.post_filter, _share(0.0, 2))
     mixed = np.where(edges[:, None], points, smooth)
     # crease: the moved points' normals would be the blurred ones; re-estimated downstream.
-    moved = project_to_creases(mixed, edges)[0]
+    moved = project_to_creases(mixed, edges, on_progress=lambda share: report(Step.post_filter, _share(share, 2)))[0]
     report(Step.post_filter, 1.0)
     return moved, None
 

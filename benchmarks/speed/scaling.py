@@ -95,6 +95,7 @@ def run_engine(shape: str, points: int, out: Path, budget: float | None = None) 
         "seconds": marks[-1][0] - start,
         "steps": _step_seconds(marks),
         "longest_silence": max(b[0] - a[0] for a, b in zip(marks, marks[1:], strict=False)),
+        "longest_silence_step": max(zip(marks, marks[1:], strict=False), key=lambda ab: ab[1][0] - ab[0][0])[0][1],
         "peak_rss_gb": peak_rss_gb(),
         "rss_before_gb": rss_before,
         "points_out": len(result.points),
