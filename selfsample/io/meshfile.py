@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from selfsample.io.cloud import PointCloud, ScanError, check_finite
+from selfsample.io.xyz import is_number
 
 OBJ_SUFFIXES = (".obj",)
 OFF_SUFFIXES = (".off",)
@@ -54,16 +55,8 @@ def _xyz(path: Path, number: int, tokens: list[str]) -> tuple[float, float, floa
     try:
         return float(tokens[0]), float(tokens[1]), float(tokens[2])
     except ValueError:
-        bad = next(t for t in tokens[:3] if not _is_number(t))
+        bad = next(t for t in tokens[:3] if not is_number(t))
         raise ScanError(f"{path.name}: line {number} is not numeric ({bad[:30]!r} is not a number)") from None
-
-
-def _is_number(token: str) -> bool:
-    try:
-        float(token)
-    except ValueError:
-        return False
-    return True
 
 
 def _as_cloud(path: Path, rows: list[tuple[float, float, float]], lines: list[int]) -> PointCloud:

@@ -122,7 +122,7 @@ def _split(line: str, delimiter: str | None) -> list[str]:
     return [t.strip() for t in line.split(delimiter)] if delimiter else line.split()
 
 
-def _is_number(token: str) -> bool:
+def is_number(token: str) -> bool:
     try:
         float(token)
     except ValueError:
@@ -140,7 +140,7 @@ def _xyz_layout(path: Path) -> tuple[int | None, int | None, str | None, int]:
     for number, line in _xyz_rows(path):
         delimiter = _delimiter(line)
         tokens = _split(line, delimiter)
-        if all(_is_number(t) for t in tokens):
+        if all(is_number(t) for t in tokens):
             return header, number, delimiter, len(tokens)
         if header is not None:
             raise ScanError(f"{path.name}: line {number + 1} is not numeric: {line[:60]!r}")
@@ -163,7 +163,7 @@ def _diagnose_xyz(path: Path, header_line: int | None, delimiter: str | None) ->
         if number == header_line:
             continue
         tokens = _split(line, delimiter)
-        bad = [t for t in tokens if not _is_number(t)]
+        bad = [t for t in tokens if not is_number(t)]
         if bad:
             return f"{path.name}: line {number + 1} is not numeric ({bad[0][:30]!r} is not a number)"
         if columns is None:
