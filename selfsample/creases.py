@@ -35,10 +35,23 @@ For each point to project, its ``k`` nearest points of the cloud:
    while across a crease (a V) it cannot; projecting such a face onto two
    planes and their line would cut a false crease into it.
 
+6. given the scan, the point goes onto a fillet rather than the line where
+   the scan shows one: a round of radius r between the same two planes
+   (:mod:`selfsample.fillets`) fits the scan's neighbourhood better than
+   the sharp line. Each tested scan point gets a misfit for every radius in
+   ``FILLET_SHARES`` of its neighbourhood's radius; the misfits are averaged
+   over the ``FILLET_POOL`` nearest tested points (one edge has one radius,
+   while what the noise fits at each point varies), and the best radius
+   wins if it beats radius 0 by more than ``FILLET_EVIDENCE`` noise widths
+   squared. The quadric test cannot refuse a fillet of about 1% (below):
+   two planes fit it as well as they fit a crease, and projected onto them
+   it became a false crease.
+
 G rounds the creases it makes, so in its output a crease and a fillet of
-1-2% of the diagonal look alike; the scan does not round them, so this test
-is made on the scan (``reference``): a point moves only if the scan's
-neighbourhood at its nearest scan point passes it. Measured on noisy wedges
+1-2% of the diagonal look alike; the scan does not round them, so these
+tests are made on the scan (``reference``): a point moves only if the scan's
+neighbourhood at its nearest scan point passes them, and onto the fillet
+that the scan shows there. Measured on noisy wedges
 (20k points per unit area, k = 96), the ratio's median at noise 0.25% /
 0.5% of the diagonal is 0.33 / 0.63 on a sharp crease, 0.41 / 0.69,
 0.67 / 0.80 and 1.06 / 1.12 on fillets of radius 1, 2 and 4%, and
@@ -65,6 +78,8 @@ from collections.abc import Callable
 import numpy as np
 from scipy.spatial import cKDTree
 
+from .fillets import Wedge, best_radius, misfit
+from .fillets import project as onto_fillet
 from .labels import estimate_normals
 
 #: Neighbours that the two faces are fitted to.
@@ -86,6 +101,13 @@ ITERATIONS = 4
 ROUNDS = 3
 #: Two planes must fit the neighbourhood this much better (RMS) than one quadric (None: no test).
 QUADRIC_RATIO: float | None = 0.75
+#: Fillet radii tried on the scan, as shares of its neighbourhood's radius (the first: a crease).
+FILLET_SHARES = np.array([0.0, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.5, 0.6, 0.7, 0.85, 1.0, 1.2])
+#: A fillet must fit the scan this much better than a crease (the likelihood-ratio
+#: statistic of :func:`selfsample.fillets.best_radius`, on the pooled misfits) ...
+FILLET_EVIDENCE = 0.0
+#: ... pooled over this many nearest tested scan points (the ones along the same edge).
+FILLET_POOL = 32
 #: Points whose neighbourhoods give the cloud's noise width (a deterministic subsample).
 NOISE_SAMPLES = 20_000
 #: Queries per chunk: (CHUNK, K, 3) float64 gathers stay near 5 MB.
@@ -101,13 +123,15 @@ def project_to_creases(
     normal_k: int | None = None,
     reference: np.ndarray | None = None,
     on_progress: Callable[[float], None] | None = None,
+    fillet: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """(N, 3) points and (N,) bool ``which`` -> (N, 3) points, and (N,) bool: moved.
 
     Only the points ``which`` selects move; every point supports the fits.
     ``k`` and ``normal_k`` default to :data:`K` and :data:`NORMAL_K`. With
     the scan as ``reference``, only points whose nearest scan point sits on
-    a crease of the scan move.
+    a crease of the scan move, onto the fillet the scan shows there (if
+    any); ``fillet`` gives those (N,) radii directly (0: a sharp crease).
     """
     points = np.asarray(points, dtype=np.float64)
     out, moved = points.copy(), np.zeros(len(points), dtype=bool)
@@ -115,20 +139,25 @@ def project_to_creases(
     normal_k = NORMAL_K if normal_k is None else normal_k
     if k < 2 * MIN_SIDE or not np.any(which):
         return out, moved
+    fillet = np.zeros(len(points)) if fillet is None else np.asarray(fillet, dtype=np.float64)
     if reference is not None and len(reference) >= 2 * MIN_SIDE:
-        which = np.asarray(which, dtype=bool) & scan_has_crease(reference, points, k, normal_k)
+        on_crease, fillet = scan_creases(reference, points, k, normal_k)
+        which = np.asarray(which, dtype=bool) & on_crease
     for r in range(ROUNDS):
         queries = np.flatnonzero(np.asarray(which, dtype=bool) & ~moved)
         if len(queries) == 0:
             break
         report = None if on_progress is None else (lambda share, r=r: on_progress((r + share) / ROUNDS))
-        done = _one_round(out, queries, k, normal_k, report)
+        done = _one_round(out, queries, fillet, k, normal_k, report)
         moved[done] = True
     return out, moved
 
 
-def scan_has_crease(scan: np.ndarray, points: np.ndarray, k: int = K, normal_k: int = NORMAL_K) -> np.ndarray:
-    """(N,) bool: the scan's neighbourhood at each point's nearest scan point is two planes."""
+def scan_creases(
+    scan: np.ndarray, points: np.ndarray, k: int = K, normal_k: int = NORMAL_K
+) -> tuple[np.ndarray, np.ndarray]:
+    """(N,) bool: the scan's neighbourhood at each point's nearest scan point is
+    two faces; and (N,) the radius of the fillet that joins them there (0: sharp)."""
     scan = np.asarray(scan, dtype=np.float64)
     k = min(k, len(scan))
     tree = cKDTree(scan)
@@ -136,12 +165,30 @@ def scan_has_crease(scan: np.ndarray, points: np.ndarray, k: int = K, normal_k: 
     asked, back = np.unique(nearest, return_inverse=True)
     normals = estimate_normals(scan, min(normal_k, len(scan)))
     noise = noise_width(scan, normal_k)
-    ok = np.zeros(len(asked), dtype=bool)
+    ok, curves = np.zeros(len(asked), dtype=bool), np.zeros((len(asked), len(FILLET_SHARES)))
+    radius = np.zeros(len(asked))
     for start in range(0, len(asked), CHUNK):
-        q = asked[start : start + CHUNK]
+        q, rows = asked[start : start + CHUNK], slice(start, start + CHUNK)
         dist, idx = tree.query(scan[q], k=k, workers=-1)
-        ok[start : start + CHUNK] = _project(scan[q], scan[idx], normals[idx], dist[:, -1], noise)[1]
-    return ok[back]
+        radius[rows] = dist[:, -1]
+        ok[rows], curves[rows] = _scan_test(scan[q], scan[idx], normals[idx], radius[rows], noise)
+    return ok[back], _pooled_fillet(scan[asked], ok, curves, radius, noise)[back]
+
+
+def _pooled_fillet(
+    points: np.ndarray, ok: np.ndarray, curves: np.ndarray, radius: np.ndarray, noise: float
+) -> np.ndarray:
+    """(Q,) fillet radii (0: sharp) of tested scan points, from their misfit curves
+    (Q, S) over :data:`FILLET_SHARES` of their neighbourhood ``radius``, averaged
+    over the :data:`FILLET_POOL` nearest points that passed (``ok``): along one
+    edge the radius is one, while what noise fits at each point is not."""
+    if not ok.any():
+        return np.zeros(len(points))
+    passed = np.flatnonzero(ok)
+    pool = passed[cKDTree(points[passed]).query(points, k=min(FILLET_POOL, len(passed)), workers=-1)[1]]
+    pooled = curves[pool.reshape(len(points), -1)].mean(axis=1)
+    fillet, evidence = best_radius(pooled, radius[:, None] * FILLET_SHARES[None], noise)
+    return np.where(evidence > FILLET_EVIDENCE, fillet, 0.0)
 
 
 def noise_width(points: np.ndarray, k: int = NORMAL_K) -> float:
@@ -159,6 +206,7 @@ def noise_width(points: np.ndarray, k: int = NORMAL_K) -> float:
 def _one_round(
     points: np.ndarray,
     queries: np.ndarray,
+    fillet: np.ndarray,
     k: int,
     normal_k: int,
     on_progress: Callable[[float], None] | None = None,
@@ -173,7 +221,7 @@ def _one_round(
     for start in range(0, len(queries), CHUNK):
         q = queries[start : start + CHUNK]
         dist, idx = tree.query(support[q], k=k, workers=-1)
-        new, ok = _project(support[q], support[idx], normals[idx], dist[:, -1])
+        new, ok = _project(support[q], support[idx], normals[idx], dist[:, -1], fillet[q])
         points[q[ok]] = new[ok]
         done.append(q[ok])
         if on_progress is not None and (start // CHUNK) % PROGRESS_CHUNKS == 0:
@@ -182,28 +230,47 @@ def _one_round(
 
 
 def _project(
-    p: np.ndarray, nb: np.ndarray, nb_normals: np.ndarray, radius: np.ndarray, noise: float | None = None
+    p: np.ndarray, nb: np.ndarray, nb_normals: np.ndarray, radius: np.ndarray, fillet: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(Q, 3) points, (Q, K, 3) neighbours and their normals, (Q,) radii ->
-    (Q, 3) projections and (Q,) bool: where the two-plane model holds (and,
-    given the cloud's ``noise`` width, explains the neighbourhood better than
-    one quadric)."""
+    """(Q, 3) points, (Q, K, 3) neighbours and their normals, (Q,) radii and
+    fillet radii -> (Q, 3) projections and (Q,) bool: where the model holds."""
+    planes, ok = _faces(nb, nb_normals)
+    new = _onto_faces(p, *planes, LINE_SHARE * radius)
+    rounded = fillet > 0
+    if rounded.any():
+        new[rounded] = onto_fillet(p[rounded], Wedge.of(*(x[rounded] for x in planes)), fillet[rounded])
+    return new, ok & (np.linalg.norm(new - p, axis=1) <= 0.5 * radius)
+
+
+def _scan_test(
+    p: np.ndarray, nb: np.ndarray, nb_normals: np.ndarray, radius: np.ndarray, noise: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """(Q, 3) scan points, (Q, K, 3) their neighbours and normals, (Q,) radii ->
+    (Q,) bool: two faces explain the neighbourhood better than one quadric, and
+    (Q, S) the misfit of the fillets of :data:`FILLET_SHARES` of the radius
+    between them."""
+    planes, ok = _faces(nb, nb_normals)
+    ok &= np.linalg.norm(_onto_faces(p, *planes, LINE_SHARE * radius) - p, axis=1) <= 0.5 * radius
+    if QUADRIC_RATIO is not None:
+        # Both fits carry the noise; what tells the models apart is the rest.
+        two = np.maximum(_two_plane_rms(nb, *planes) ** 2 - noise**2, 0.0)
+        quadric = np.maximum(_quadric_rms(nb) ** 2 - noise**2, 1e-24)
+        ok &= np.sqrt(two / quadric) <= QUADRIC_RATIO
+    return ok, misfit(nb, Wedge.of(*planes), radius[:, None] * FILLET_SHARES[None])
+
+
+def _faces(
+    nb: np.ndarray, nb_normals: np.ndarray
+) -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray]:
+    """(Q, K, 3) neighbours and their normals -> the two faces' planes (origin,
+    normal, origin, normal; each (Q, 3)) and (Q,) bool: both faces are there."""
     dir_a, dir_b = _two_directions(nb_normals)
     strict = np.cos(np.radians(STRICT_DEG))
     side_a = np.abs(np.einsum("qki,qi->qk", nb_normals, dir_a)) >= strict
     side_b = np.abs(np.einsum("qki,qi->qk", nb_normals, dir_b)) >= strict
     apart = np.abs(np.einsum("qi,qi->q", dir_a, dir_b)) <= np.cos(np.radians(SPLIT_DEG))
     ok = apart & (side_a.sum(1) >= MIN_SIDE) & (side_b.sum(1) >= MIN_SIDE)
-    oa, na = _plane(nb, side_a)
-    ob, nb_ = _plane(nb, side_b)
-    new = _onto_faces(p, oa, na, ob, nb_, LINE_SHARE * radius)
-    ok &= np.linalg.norm(new - p, axis=1) <= 0.5 * radius
-    if noise is not None and QUADRIC_RATIO is not None:
-        # Both fits carry the noise; what tells the models apart is the rest.
-        planes = np.maximum(_two_plane_rms(nb, oa, na, ob, nb_) ** 2 - noise**2, 0.0)
-        quadric = np.maximum(_quadric_rms(nb) ** 2 - noise**2, 1e-24)
-        ok &= np.sqrt(planes / quadric) <= QUADRIC_RATIO
-    return new, ok
+    return (*_plane(nb, side_a), *_plane(nb, side_b)), ok
 
 
 def _two_plane_rms(nb: np.ndarray, oa: np.ndarray, na: np.ndarray, ob: np.ndarray, nb_: np.ndarray) -> np.ndarray:

@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from selfsample.creases import project_to_creases, scan_has_crease
+from selfsample.creases import project_to_creases, scan_creases
 from selfsample.emphasis import OVERSAMPLE as EDGE_OVERSAMPLE
 from selfsample.emphasis import edge_weighted_subset
 from selfsample.evenness import even_subset
@@ -144,14 +144,19 @@ def post_filter_output(
     if r.post_filter == "bilateral_flat":
         report(Step.post_filter, 1.0)
         return np.where(edges[:, None], points, smooth), normals
+    fillet = np.zeros(len(points))
     if scan is not None and edges.any():
-        # Sharp-labelled points where the scan shows a fillet, a bore or a freeform
-        # face rather than a crease are smoothed like the flat ones.
-        edges[edges] = scan_has_crease(scan, points[edges])
+        # Sharp-labelled points where the scan shows a bore or a freeform face rather
+        # than two faces are smoothed like the flat ones; where it shows two faces
+        # joined by a fillet, they go onto that fillet.
+        asked = edges.copy()
+        edges[asked], fillet[asked] = scan_creases(scan, points[asked])
     report(Step.post_filter, _share(0.0, 2))
     mixed = np.where(edges[:, None], points, smooth)
     # crease: the moved points' normals would be the blurred ones; re-estimated downstream.
-    moved = project_to_creases(mixed, edges, on_progress=lambda share: report(Step.post_filter, _share(share, 2)))[0]
+    moved = project_to_creases(
+        mixed, edges, on_progress=lambda share: report(Step.post_filter, _share(share, 2)), fillet=fillet
+    )[0]
     report(Step.post_filter, 1.0)
     return moved, None
 

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from selfsample import creases
 from selfsample.creases import project_to_creases
 
 
@@ -103,3 +104,30 @@ def test_given_the_scan_a_real_fillet_is_left_round_while_a_rounded_crease_is_sh
     # measured over 5 seeds: 0.70-0.75 and 0.19-0.24
     assert moved_crease[round_band].mean() > 0.55
     assert moved_fillet[round_band].mean() < 0.35
+
+
+def _profile_distance(pts: np.ndarray, radius: float) -> np.ndarray:
+    """Distance across z to the exact profile of ``rounded_wedge(radius)``."""
+    from scipy.spatial import cKDTree
+
+    profile = rounded_wedge(200_000, radius, seed=9)[:, :2]
+    return cKDTree(profile).query(pts[:, :2])[0]
+
+
+def test_given_the_scan_of_a_fillet_the_output_goes_onto_that_fillet_not_onto_a_sharp_edge(monkeypatch):
+    """A fillet of 1.5% of the part looks like two faces at scan noise; the scan's
+    fit gives its radius, and the output follows the round instead of cutting a
+    false crease into it."""
+    output = _noisy(rounded_wedge(20_000, radius=0.02, seed=10), 0.001, 11)  # G's rounding, a little off
+    scan = _noisy(rounded_wedge(20_000, radius=0.015, seed=12), 0.0025, 13)
+    out, moved = project_to_creases(output, np.ones(len(output), dtype=bool), reference=scan)
+    band = np.hypot(output[:, 0] + 0.02, output[:, 1] + 0.02) < 0.03  # around the round
+    assert moved[band].mean() > 0.3
+    # Over 3 seeds the median distance to the true profile fell to 0.26-0.50 of
+    # what it was, and the two-plane model alone put 2.4-6x as many points on
+    # the edge that is not there (this seed: 0.00094 -> 0.00047; 277 vs 115).
+    before, after = _profile_distance(output[band & moved], 0.015), _profile_distance(out[band & moved], 0.015)
+    assert np.median(after) < 0.7 * np.median(before)
+    monkeypatch.setattr(creases, "FILLET_EVIDENCE", np.inf)
+    sharp = project_to_creases(output, np.ones(len(output), dtype=bool), reference=scan)[0]
+    assert near_crease(out, 0.003) < 0.6 * near_crease(sharp, 0.003)
