@@ -15,6 +15,8 @@ from collections.abc import Callable
 
 import numpy as np
 
+from harness.scans import las_bytes
+
 Mutation = Callable[[bytes, random.Random], bytes]
 
 
@@ -73,19 +75,6 @@ def _xyz(points: np.ndarray, *, header: str | None = None, sep: str = " ", norma
     return body.getvalue().encode()
 
 
-def _las(points: np.ndarray, *, compressed: bool = False) -> bytes:
-    import laspy
-
-    header = laspy.LasHeader(point_format=3, version="1.4")
-    header.scales = np.array([0.001, 0.001, 0.001])
-    header.offsets = np.zeros(3)
-    las = laspy.LasData(header)
-    las.x, las.y, las.z = points[:, 0], points[:, 1], points[:, 2]
-    body = io.BytesIO()
-    las.write(body, do_compress=compressed)
-    return body.getvalue()
-
-
 def _e57(points: np.ndarray) -> bytes:
     """Two scans, the second turned 90 degrees about z and moved: pye57 writes to a path only."""
     import tempfile
@@ -131,8 +120,8 @@ def seeds(n: int = 150) -> dict[str, bytes]:
         "header.csv": _xyz(pts, header="x,y,z", sep=","),
         "normals.txt": _xyz(pts, normals=True, sep="\t"),
         "semicolon.pts": _xyz(pts, header="# scanner export", sep=";"),
-        "lidar.las": _las(pts),
-        "lidar.laz": _las(pts, compressed=True),
+        "lidar.las": las_bytes(pts),
+        "lidar.laz": las_bytes(pts, compressed=True),
         "two_scans.e57": _e57(pts),
         "mesh.obj": _obj(pts),
         "mesh.off": _off(pts),

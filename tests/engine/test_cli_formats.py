@@ -4,27 +4,21 @@ and a broken file gives one line and a non-zero exit, never a traceback."""
 import subprocess
 import sys
 
-import laspy
-import numpy as np
 import plyfile
 
+from harness.scans import las_bytes
 from harness.shapes import cube_surface
+
+
+def write_las(path, points):
+    path.write_bytes(las_bytes(points, scale=0.0001))
+    return path
 
 
 def selfsample(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
     return subprocess.run(
         [sys.executable, "-m", "selfsample.cli", *args], capture_output=True, text=True, timeout=timeout
     )
-
-
-def write_las(path, points):
-    header = laspy.LasHeader(point_format=3, version="1.4")
-    header.scales = np.array([0.0001, 0.0001, 0.0001])
-    header.offsets = np.zeros(3)
-    las = laspy.LasData(header)
-    las.x, las.y, las.z = points[:, 0], points[:, 1], points[:, 2]
-    las.write(str(path))
-    return path
 
 
 def test_consolidate_reads_a_las_scan_and_writes_ply(tmp_path):

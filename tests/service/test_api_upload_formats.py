@@ -2,24 +2,9 @@
 
 from __future__ import annotations
 
-import io
-
-import laspy
-import numpy as np
-
 from harness.jobs import TINY_JOB
+from harness.scans import las_bytes
 from harness.shapes import cube_points
-
-
-def las_bytes(points: np.ndarray) -> bytes:
-    header = laspy.LasHeader(point_format=3, version="1.4")
-    header.scales = np.array([0.001, 0.001, 0.001])
-    header.offsets = np.zeros(3)
-    las = laspy.LasData(header)
-    las.x, las.y, las.z = points[:, 0], points[:, 1], points[:, 2]
-    body = io.BytesIO()
-    las.write(body)
-    return body.getvalue()
 
 
 def test_las_upload_is_detected_from_its_content_and_queued(api):

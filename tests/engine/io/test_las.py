@@ -4,21 +4,17 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import laspy
 import numpy as np
 
+from harness.scans import write_las as harness_write_las
 from selfsample.io import detect_format, read_scan
 from tests.engine.io.scans import N, cloud, expect_error
 
 
 def write_las(path: Path, points: np.ndarray, *, compressed: bool | None = None) -> Path:
-    header = laspy.LasHeader(point_format=3, version="1.4")
-    header.scales = np.array([0.001, 0.001, 0.001])
-    header.offsets = np.array([100.0, 200.0, 0.0])
-    las = laspy.LasData(header)
-    las.x, las.y, las.z = points[:, 0], points[:, 1], points[:, 2]
-    las.write(str(path), do_compress=compressed)
-    return path
+    """A LAS (LAZ when ``compressed``, else by the name) scaled to the millimetre, offset from the origin."""
+    compress = path.suffix.lower() == ".laz" if compressed is None else compressed
+    return harness_write_las(path, points, offset=(100.0, 200.0, 0.0), compressed=compress)
 
 
 def test_las_points_are_read_scaled_to_the_millimetre(tmp_path):

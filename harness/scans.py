@@ -1,0 +1,38 @@
+"""Scan files built in memory, for the readers' tests and the fuzz corpus."""
+
+from __future__ import annotations
+
+import io
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+
+def las_bytes(
+    points: np.ndarray,
+    *,
+    scale: float = 0.001,
+    offset: Sequence[float] = (0.0, 0.0, 0.0),
+    compressed: bool = False,
+) -> bytes:
+    """A LAS 1.4 file (point format 3) of ``points``, or LAZ when ``compressed``,
+    written by laspy itself."""
+    import laspy
+
+    header = laspy.LasHeader(point_format=3, version="1.4")
+    header.scales = np.full(3, scale)
+    header.offsets = np.asarray(offset, dtype=np.float64)
+    las = laspy.LasData(header)
+    las.x, las.y, las.z = points[:, 0], points[:, 1], points[:, 2]
+    body = io.BytesIO()
+    las.write(body, do_compress=compressed)
+    return body.getvalue()
+
+
+def write_las(
+    path: Path, points: np.ndarray, *, offset: Sequence[float] = (0.0, 0.0, 0.0), compressed: bool = False
+) -> Path:
+    """``las_bytes`` written to ``path``."""
+    path.write_bytes(las_bytes(points, offset=offset, compressed=compressed))
+    return path
