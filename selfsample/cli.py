@@ -112,9 +112,15 @@ def cmd_consolidate(args: argparse.Namespace) -> int:
         print("selfsample: canceled; no output written", file=sys.stderr)
         return 130
     bars(step_event(Step.writing, 0.0, str(args.output)))
-    write_scan(args.output, result.points, result.normals, ascii=args.ascii)
+    carried = result.attributes if output_format(args.output) == "ply" else {}
+    write_scan(args.output, result.points, result.normals, ascii=args.ascii, extra=carried)
     bars(step_event(Step.writing, 1.0, str(args.output)))
     bars.close()
+    if result.attributes and not carried:
+        print(
+            f"selfsample: {', '.join(result.attributes)} not written: XYZ text holds none (write a .ply)",
+            file=sys.stderr,
+        )
     print(
         f"stop reason: {result.stop_reason.value}; iterations: {result.iterations}; "
         f"training: {result.train_seconds:.1f} s; total: {time.monotonic() - started:.1f} s; "
@@ -168,7 +174,7 @@ def add_engine_commands(sub: Any) -> None:
     )
     p.add_argument("-o", "--output", required=True, help="output file; .ply or .xyz picks the format")
     p.add_argument("--ascii", action="store_true", help="write ascii PLY instead of binary")
-    add_job_options(p, exclude=frozenset({"label", "callback_url"}))  # service-only parameters
+    add_job_options(p)
     p.set_defaults(func=cmd_consolidate)
 
     p = sub.add_parser("labels", help="write the input with the positive/negative labels the sampler balances")

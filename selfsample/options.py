@@ -15,7 +15,7 @@ import argparse
 import os
 from pathlib import Path
 
-from pydantic import ValidationError
+from pydantic import BaseModel, ValidationError
 
 from selfsample.params import JobParams
 
@@ -24,18 +24,17 @@ class CliError(Exception):
     """A problem with the user's input: printed as one line, exit code 2."""
 
 
-def add_job_options(parser: argparse.ArgumentParser, exclude: frozenset[str] = frozenset()) -> list[str]:
-    """One ``--flag`` per JobParams field (``time_budget`` -> ``--time-budget``);
-    returns the field names added. ``selfsample submit`` uses it too.
+def add_job_options(parser: argparse.ArgumentParser, model: type[BaseModel] = JobParams) -> list[str]:
+    """One ``--flag`` per field of ``model`` (``time_budget`` -> ``--time-budget``);
+    returns the field names added. ``selfsample submit`` passes the service's
+    request model, a JobParams with the service's own fields.
 
     Every default is None so that only what the user typed reaches the model,
     which then applies its own defaults and validation.
     """
-    group = parser.add_argument_group("job parameters (see JobParams)")
+    group = parser.add_argument_group(f"job parameters (see {model.__name__})")
     names = []
-    for name, field in JobParams.model_fields.items():
-        if name in exclude:
-            continue
+    for name, field in model.model_fields.items():
         names.append(name)
         flag = "--" + name.replace("_", "-")
         help_text = (field.description or "").replace("%", "%%")  # argparse formats help with %

@@ -1,4 +1,7 @@
-"""JobParams: the one model of job options, shared by the CLI, the API and the worker.
+"""JobParams: the one model of the engine's job options, shared by the CLI, the API and the worker.
+
+The service adds its own two fields, a job's label and its completion
+webhook, in ``worker.request.JobRequest``; the engine never sees them.
 
 Every field that has a per-mode default is ``None`` in the model and is
 filled in by :meth:`JobParams.resolved`, so a client that sends only
@@ -29,9 +32,8 @@ from __future__ import annotations
 
 from enum import Enum
 from typing import Literal
-from urllib.parse import urlsplit
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 
 class Mode(str, Enum):
@@ -206,35 +208,6 @@ class JobParams(BaseModel):
     )
     seed: int = Field(0, ge=0, le=2**32 - 1, description="random seed; same seed, same result")
     device: DeviceName = Field("auto", description="auto (cuda when present), cpu or cuda")
-    label: str | None = Field(None, max_length=200, description="free text shown in job lists")
-    callback_url: str | None = Field(
-        None,
-        max_length=2000,
-        description="http(s) URL the service POSTs a signed JSON notice to when the job ends "
-        "(the engine ignores it; the server must allow its host)",
-    )
-
-    @field_validator("callback_url")
-    @classmethod
-    def _check_callback_url(cls, value: str | None) -> str | None:
-        """Only the URL's shape: which hosts may be called is the deployment's
-        choice (``SELFSAMPLE_WEBHOOK_ALLOWED_HOSTS``), checked where the settings are."""
-        if value is None:
-            return None
-        if any(c.isspace() or not c.isprintable() for c in value):
-            raise ValueError("callback_url must not contain spaces or control characters")
-        try:
-            parts = urlsplit(value)
-            parts.port  # noqa: B018 -- raises ValueError for a port that is not a number in range
-        except ValueError as exc:
-            raise ValueError(f"callback_url is not a valid URL ({exc})") from None
-        if parts.scheme.lower() not in ("http", "https"):
-            raise ValueError("callback_url must be an http:// or https:// URL")
-        if not parts.hostname:
-            raise ValueError("callback_url must name a host")
-        if parts.username is not None or parts.password is not None:
-            raise ValueError("callback_url must not carry credentials (user:password@); deliveries are signed instead")
-        return value
 
     @model_validator(mode="after")
     def _check_fractions(self) -> JobParams:

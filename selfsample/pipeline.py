@@ -22,6 +22,7 @@ from typing import Any, TypedDict
 import numpy as np
 import torch
 
+from selfsample.attributes import transfer
 from selfsample.events import (
     JobCanceled,
     ProgressCallback,
@@ -91,6 +92,7 @@ class ConsolidationResult:
     balanced: bool = True  # False when the uniform fallback was used
     outliers: int = 0  # input points removed as outliers
     params: dict[str, Any] = field(default_factory=dict)
+    attributes: dict[str, np.ndarray] = field(default_factory=dict)  # the input's, per output point
 
 
 def train_config(
@@ -170,15 +172,19 @@ def consolidate(
         raise JobCanceled("training was canceled")
 
     n_out = p.points or default_output_points(len(cloud.points))
+    input_points = np.asarray(cloud.points)[prep.inliers]
+    input_normals = None if cloud.normals is None else np.asarray(cloud.normals)[prep.inliers]
     points, normals = synthesise_output(
         prep,
         outcome.model,
         n_out,
         autocast=trainer.use_autocast,
-        input_points=np.asarray(cloud.points)[prep.inliers],
-        input_normals=None if cloud.normals is None else np.asarray(cloud.normals)[prep.inliers],
+        input_points=input_points,
+        input_normals=input_normals,
         report=lambda step, share: emit(_after_training(outcome, step, share, n_out)),
     )
+    kept = {name: np.asarray(values)[prep.inliers] for name, values in cloud.attributes.items()}
+    attributes = transfer(input_points, kept, points, normals, input_normals)
     emit(
         ProgressEvent(
             stage=Stage.done,
@@ -210,6 +216,7 @@ def consolidate(
         balanced=prep.balanced,
         outliers=int((~prep.inliers).sum()),
         params=p.model_dump(mode="json"),
+        attributes=attributes,
     )
 
 

@@ -62,7 +62,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             "no API keys: set SELFSAMPLE_API_KEYS=key1,key2 (or SELFSAMPLE_ALLOW_ANONYMOUS=true "
             "for a single machine nobody else can reach)"
         )
-    svc = _services(settings)
+    svc = _services(settings, settings.redis_url)
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
@@ -81,7 +81,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         await svc.aredis.aclose()
         svc.redis.close()
 
-    app = FastAPI(
+    app = problems.ProblemApp(
         title="selfsample",
         version=selfsample.__version__,
         description=DESCRIPTION,
@@ -96,7 +96,6 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     _allow_origins(app, settings.cors_origins)
     app.include_router(health.router)
     app.include_router(jobs.router)
-    problems.install(app)
     app.add_exception_handler(RedisConnectionError, _redis_down)
     app.add_exception_handler(RedisTimeoutError, _redis_down)
     app.add_exception_handler(StorageError, _storage_failed)
@@ -122,8 +121,8 @@ def _allow_origins(app: FastAPI, origins: list[str]) -> None:
     )
 
 
-def _services(settings: Settings) -> Services:
-    conn = Redis.from_url(settings.redis_url, health_check_interval=30, socket_timeout=10)
+def _services(settings: Settings, redis_url: str) -> Services:
+    conn = Redis.from_url(redis_url, health_check_interval=30, socket_timeout=10)
     records = JobRecords(conn, settings.redis_prefix)
     metrics = Metrics()
     metrics.watch_queue(
@@ -136,7 +135,7 @@ def _services(settings: Settings) -> Services:
     return Services(
         settings=settings,
         redis=conn,
-        aredis=AsyncRedis.from_url(settings.redis_url, health_check_interval=30),
+        aredis=AsyncRedis.from_url(redis_url, health_check_interval=30),
         records=records,
         storage=open_storage(settings.storage_url),
         metrics=metrics,
@@ -197,8 +196,9 @@ async def _method_not_allowed(request: Request, exc: Exception) -> Response:
         pattern = re.sub(r"\\\{[^}]+\\\}", "[^/]+", re.escape(template))
         if re.fullmatch(pattern, request.url.path):
             allowed |= {m.upper() for m in operations}
-    headers = {"Allow": ", ".join(sorted(allowed))} if allowed else getattr(exc, "headers", None)
-    allow = f" (this path allows {headers['Allow']})" if allowed else ""
+    methods = ", ".join(sorted(allowed))
+    headers = {"Allow": methods} if allowed else getattr(exc, "headers", None)
+    allow = f" (this path allows {methods})" if allowed else ""
     return problem(405, f"{request.method} is not allowed here{allow}", headers=headers)
 
 

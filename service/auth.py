@@ -68,15 +68,16 @@ def require_caller(request: Request, key: ApiKeyHeader) -> Caller:
     if not settings.auth_enabled:
         return Caller(ANONYMOUS)
     # both lists are always compared in full: timing says nothing about which matched
-    admin = bool(key) and matches_any(key, settings.admin_keys)
-    valid = bool(key) and matches_any(key, settings.api_keys)
+    presented = key or ""
+    admin = bool(presented) and matches_any(presented, settings.admin_keys)
+    valid = bool(presented) and matches_any(presented, settings.api_keys)
     if not (admin or valid):
         raise HTTPException(
             status_code=401,
             detail=f"missing or invalid API key: send a valid key in the {HEADER} header",
             headers={"WWW-Authenticate": HEADER},
         )
-    return Caller(key_id(key), admin=admin)
+    return Caller(key_id(presented), admin=admin)
 
 
 CallerDep = Annotated[Caller, Depends(require_caller)]

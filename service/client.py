@@ -120,7 +120,7 @@ class SelfsampleClient:
     # -- plumbing -------------------------------------------------------------
 
     def _request(
-        self, method: str, url: str, *, make_files: Callable[[], Any] | None = None, **kwargs
+        self, method: str, url: str, *, make_files: Callable[[], Any] | None = None, **kwargs: Any
     ) -> httpx.Response:
         last: Exception | None = None
         for attempt in range(self.retries + 1):
@@ -347,5 +347,5 @@ def _form_value(value: Any) -> str:
 def _close_files(files: Any) -> None:
     for item in (files or {}).values():
         handle = item[1] if isinstance(item, tuple) else None
-        if hasattr(handle, "close"):
+        if handle is not None and hasattr(handle, "close"):
             handle.close()

@@ -8,7 +8,7 @@ Content-Security-Policy (:mod:`service.security_headers`): scripts and styles
 from this server only, and no inline code but the import map.
 
 The submit form is generated from :func:`param_fields`, which reads the
-:class:`~selfsample.params.JobParams` model the API validates with: a new
+:class:`~worker.request.JobRequest` model the API validates with: a new
 engine option appears in the form without a dashboard change, and the
 defaults and one-line help shown are the model's own.
 """
@@ -22,9 +22,11 @@ from fastapi import FastAPI
 from fastapi.responses import FileResponse, Response
 from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel
+from starlette.types import Scope
 
-from selfsample.params import MODE_DEFAULTS, JobParams, ModeDefaults
+from selfsample.params import MODE_DEFAULTS, ModeDefaults
 from service.security_headers import page_policy
+from worker.request import JobRequest
 
 STATIC_DIR = Path(__file__).parent / "static"
 
@@ -47,7 +49,7 @@ class RevalidatedStaticFiles(StaticFiles):
     freshness, and after an upgrade mix old and new dashboard modules.
     """
 
-    async def get_response(self, path: str, scope) -> Response:  # type: ignore[override]
+    async def get_response(self, path: str, scope: Scope) -> Response:
         response = await super().get_response(path, scope)
         response.headers.setdefault("Cache-Control", "no-cache")
         return response
@@ -78,7 +80,7 @@ class ParamForm(BaseModel):
     basic: list[str]
 
 
-def _plain_type(prop: dict[str, Any], defs: dict[str, Any]) -> tuple[str, list[str] | None, dict]:
+def _plain_type(prop: dict[str, Any], defs: dict[str, Any]) -> tuple[str, list[str] | None, dict[str, Any]]:
     """The JSON-schema type of a property, seeing through ``anyOf [X, null]`` and ``$ref``."""
     options = prop.get("anyOf") or [prop]
     for opt in options:
@@ -95,8 +97,8 @@ def _plain_type(prop: dict[str, Any], defs: dict[str, Any]) -> tuple[str, list[s
 
 
 def param_fields() -> ParamForm:
-    """Describe :class:`JobParams` for the form (its JSON schema, flattened)."""
-    schema = JobParams.model_json_schema()
+    """Describe :class:`JobRequest` for the form (its JSON schema, flattened)."""
+    schema = JobRequest.model_json_schema()
     defs = schema.get("$defs", {})
     fields = []
     for name, prop in schema["properties"].items():

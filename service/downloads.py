@@ -26,12 +26,13 @@ from starlette.responses import MalformedRangeHeader, RangeNotSatisfiable
 from starlette.types import Receive, Scope, Send
 
 from service.problems import problem
+from service.schemas import Responses
 from worker.storage import LocalStorage, Storage
 
 CHUNK = 1024 * 1024
 
 #: For the route's OpenAPI ``responses``.
-DOWNLOAD_RESPONSES = {
+DOWNLOAD_RESPONSES: Responses = {
     206: {"description": "the requested byte range (local storage; `Range: bytes=a-b`)"},
     304: {"description": "`If-None-Match` names the file's ETag: the caller has it already"},
     400: {"description": "a malformed `Range` header (local storage)"},

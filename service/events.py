@@ -20,19 +20,22 @@ from __future__ import annotations
 
 import json
 from collections.abc import AsyncIterator
+from typing import cast
 
 import anyio
 from redis.asyncio import Redis as AsyncRedis
-from sse_starlette.sse import ServerSentEvent
+from sse_starlette import ServerSentEvent
 
 from service.schemas import job_view
 from worker.records import JobRecord, JobRecords, JobState
+from worker.replies import text
 
 BLOCK_MS = 1000
 
 
-def _text(value: bytes | str) -> str:
-    return value.decode() if isinstance(value, bytes) else value
+def _entries(reply: object) -> list[tuple[str, dict[bytes, bytes]]]:
+    """A stream's entries, from an XRANGE-style reply of a connection that does not decode."""
+    return [(text(entry_id), fields) for entry_id, fields in cast("list[tuple[bytes, dict[bytes, bytes]]]", reply)]
 
 
 def _end(record: JobRecord, event_id: str | None) -> ServerSentEvent:
@@ -50,7 +53,7 @@ async def job_events(
     cursor = last_event_id
     if cursor is None:
         newest = await stream.xrevrange(key, count=1)  # before the snapshot: nothing falls between
-        cursor = _text(newest[0][0]) if newest else "0-0"
+        cursor = _entries(newest)[0][0] if newest else "0-0"
         record = await anyio.to_thread.run_sync(records.get, job_id)
         if record is None:
             yield _gone(job_id)
@@ -73,9 +76,8 @@ async def job_events(
                 yield _gone(job_id)
                 return
             continue
-        for entry_id, fields in answer[0][1]:
-            cursor = _text(entry_id)
-            kind = _text(fields[b"kind"])
+        for cursor, fields in _entries(cast("list[list[object]]", answer)[0][1]):
+            kind = text(fields[b"kind"])
             data = json.loads(fields[b"data"])
             if kind == "state" and JobState(data["state"]).terminal:
                 record = await anyio.to_thread.run_sync(records.get, job_id)

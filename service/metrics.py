@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 
 from prometheus_client import CollectorRegistry, Counter, Histogram, generate_latest
 from prometheus_client.core import GaugeMetricFamily
@@ -24,7 +24,7 @@ class _QueueCollector(Collector):
     def __init__(self, read: Callable[[], tuple[dict[str, int], int, int]]) -> None:
         self.read = read
 
-    def collect(self):
+    def collect(self) -> Iterator[GaugeMetricFamily]:
         try:
             by_state, queued, workers = self.read()
         except Exception:  # Redis down: /readyz says so; the scrape still answers

@@ -14,7 +14,7 @@ FastAPI's own 422 puts that list in ``detail``; the handlers here move it to
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from http import HTTPStatus
 from typing import Any
 
@@ -42,6 +42,10 @@ class FieldError(BaseModel):
     type: str = Field(description="a machine-readable kind of error, e.g. `greater_than_equal`")
 
 
+def _no_default(schema: dict[str, Any]) -> None:
+    schema.pop("default", None)
+
+
 class Problem(BaseModel):
     """An error (RFC 9457 problem details), for every 4xx and 5xx answer."""
 
@@ -53,7 +57,7 @@ class Problem(BaseModel):
     errors: list[FieldError] | SkipJsonSchema[None] = Field(
         None,
         description="validation errors: one per invalid field (only on a 422)",
-        json_schema_extra=lambda schema: schema.pop("default", None),
+        json_schema_extra=_no_default,
     )
 
 
@@ -61,7 +65,7 @@ def problem(
     status: int,
     detail: str,
     errors: list[FieldError] | None = None,
-    headers: dict[str, str] | None = None,
+    headers: Mapping[str, str] | None = None,
 ) -> JSONResponse:
     """The error response for ``status``; every error of the service is built here."""
     body = Problem(title=_phrase(status), status=status, detail=detail, errors=errors or None)
@@ -120,17 +124,19 @@ async def validation_problem(request: Request, exc: RequestValidationError) -> J
     return problem(422, summary(errors), errors)
 
 
-def install(app: FastAPI) -> None:
-    """Answer HTTP and validation errors as problems, and document them in the OpenAPI schema."""
-    app.add_exception_handler(StarletteHTTPException, http_problem)
-    app.add_exception_handler(RequestValidationError, validation_problem)
+class ProblemApp(FastAPI):
+    """FastAPI that answers HTTP and validation errors as problems, and documents
+    them so in its OpenAPI schema."""
 
-    def openapi() -> dict[str, Any]:
-        if not app.openapi_schema:
-            app.openapi_schema = document_problems(FastAPI.openapi(app))
-        return app.openapi_schema
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self.exception_handler(StarletteHTTPException)(http_problem)
+        self.exception_handler(RequestValidationError)(validation_problem)
 
-    app.openapi = openapi
+    def openapi(self) -> dict[str, Any]:
+        if not self.openapi_schema:
+            self.openapi_schema = document_problems(super().openapi())
+        return self.openapi_schema
 
 
 UNAVAILABLE = "the job database (Redis) or the file storage is unreachable; retry shortly"

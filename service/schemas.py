@@ -15,9 +15,9 @@ from typing import Any, Literal
 from pydantic import BaseModel, Field
 
 from selfsample.io import FORMATS
-from selfsample.params import JobParams
 from service.uploads import FILE_FIELD, FORMAT_FIELD
 from worker.records import JobRecord, JobState
+from worker.request import JobRequest
 
 
 class Progress(BaseModel):
@@ -52,6 +52,11 @@ class InputSummary(BaseModel):
     points: int | None = None
     has_normals: bool | None = None
     scans: int | None = Field(None, description="scans in the file, merged into one cloud (E57 can hold several)")
+    attributes: list[str] | None = Field(
+        None,
+        description="per-point fields of the scan carried to every output point of the PLY result "
+        "(colour as red, green, blue; intensity; classification; other scalar fields by their own names)",
+    )
     bytes: int | None = None
     sha256: str | None = None
     bbox_min: list[float] | None = None
@@ -227,18 +232,21 @@ def _webhook(raw: dict[str, Any] | None) -> WebhookStatus | None:
 # -- OpenAPI declarations -------------------------------------------------------
 # Each route documents the errors it can answer (all of them problems, service/problems.py).
 
-AUTH = {401: {"description": "missing or invalid API key"}}
-FOUND = {
+Responses = dict[int | str, dict[str, Any]]
+"""A route's ``responses=``: status code to its OpenAPI response object."""
+
+AUTH: Responses = {401: {"description": "missing or invalid API key"}}
+FOUND: Responses = {
     404: {"description": "no such job (or another key's)"},
     410: {"description": "the job expired: retention removed it (the reason is in detail)"},
 }
-ERRORS = {**AUTH, **FOUND, 409: {"description": "the job is not in a state that allows this"}}
+ERRORS: Responses = {**AUTH, **FOUND, 409: {"description": "the job is not in a state that allows this"}}
 RETRY_AFTER = {
     "description": "seconds until polling the job is worth it; only while it is queued or running",
     "schema": {"type": "integer"},
 }
 
-CREATE_RESPONSES: dict[int | str, dict[str, Any]] = {
+CREATE_RESPONSES: Responses = {
     202: {
         "description": "the job, queued (or, for a retried Idempotency-Key, the job it made)",
         "headers": {
@@ -286,7 +294,7 @@ def inline_refs(schema: dict[str, Any]) -> dict[str, Any]:
 def upload_body() -> dict[str, Any]:
     """``POST /v1/jobs``'s multipart body (the route streams it itself, so FastAPI cannot
     derive it): the scan in ``file``, an optional ``format``, and every job parameter."""
-    params = inline_refs(JobParams.model_json_schema())
+    params = inline_refs(JobRequest.model_json_schema())
     properties = {
         FILE_FIELD: {
             "type": "string",

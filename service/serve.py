@@ -74,7 +74,7 @@ class Child:
     name: str
     argv: list[str]
     env: dict[str, str]
-    proc: subprocess.Popen | None = None
+    proc: subprocess.Popen[bytes] | None = None
     started_at: float = 0.0
     restarts: int = 0
     next_start: float = 0.0
@@ -94,6 +94,13 @@ class Child:
     @property
     def alive(self) -> bool:
         return self.proc is not None and self.proc.poll() is None
+
+    @property
+    def process(self) -> subprocess.Popen[bytes]:
+        """The started process: only a started child is signalled or waited for."""
+        if self.proc is None:
+            raise RuntimeError(f"{self.name} was never started")
+        return self.proc
 
 
 @dataclass
@@ -216,26 +223,26 @@ class Supervisor:
         for sig in (signal.SIGINT, signal.SIGTERM):  # a second Ctrl-C must not orphan children
             signal.signal(sig, signal.SIG_IGN)
         live = [c for c in self.workers if c.alive]
-        horses = {c.name: _children(c.proc.pid) for c in live}
+        horses = {c.name: _children(c.process.pid) for c in live}
         for c in live:
-            c.proc.send_signal(signal.SIGTERM)  # warm: finish or stop the current job
+            c.process.send_signal(signal.SIGTERM)  # warm: finish or stop the current job
         _wait_all(live, self.shutdown_grace)
         live = [c for c in live if c.alive]
         for c in live:
-            c.proc.send_signal(signal.SIGTERM)  # cold: take the job process down
+            c.process.send_signal(signal.SIGTERM)  # cold: take the job process down
         _wait_all(live, 5)
         for c in live:
             if c.alive:
-                c.proc.kill()
+                c.process.kill()
         for pids in horses.values():
             for pid in pids:
                 _kill(pid)
         if self.redis is not None and self.redis.alive:
-            self.redis.proc.terminate()
+            self.redis.process.terminate()
             try:
-                self.redis.proc.wait(10)
+                self.redis.process.wait(10)
             except subprocess.TimeoutExpired:
-                self.redis.proc.kill()
+                self.redis.process.kill()
         print("selfsample serve: stopped", flush=True)
 
 
@@ -245,7 +252,7 @@ def _wait_for_redis(url: str, child: Child, timeout: float = 15) -> None:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if not child.alive:
-            raise SystemExit(f"the embedded redis-server exited at once ({child.proc.returncode})")
+            raise SystemExit(f"the embedded redis-server exited at once ({child.process.returncode})")
         try:
             if Redis.from_url(url, socket_timeout=1).ping():
                 return

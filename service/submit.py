@@ -54,8 +54,9 @@ def add_submit_parser(subparsers: Any) -> None:
     p.add_argument("--retries", type=int, default=6, help="retries on connection errors and 5xx (default 6)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     from selfsample.options import add_job_options
+    from worker.request import JobRequest
 
-    names = add_job_options(p)
+    names = add_job_options(p, JobRequest)
     p.set_defaults(func=run_submit, _job_fields=names)
 
 

@@ -22,7 +22,7 @@ import time
 from collections.abc import AsyncIterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import IO, TYPE_CHECKING, Any
 
 import anyio
 from fastapi import HTTPException, Request
@@ -30,10 +30,13 @@ from pydantic import ValidationError
 from python_multipart.multipart import MultipartParser, parse_options_header
 
 from selfsample.io import PointCloud, ScanError, detect_format, read_scan
-from selfsample.params import JobParams
 from worker import callback_urls
+from worker.request import JobRequest
 from worker.settings import Settings
 from worker.storage import DISK_FULL_ERRNOS
+
+if TYPE_CHECKING:
+    from python_multipart.multipart import MultipartCallbacks
 
 FILE_FIELD = "file"
 FORMAT_FIELD = "format"
@@ -74,7 +77,7 @@ class CheckedUpload:
     """An upload whose parameters and scan passed every check."""
 
     staged: StagedUpload
-    params: JobParams
+    params: JobRequest
     format: str
     cloud_summary: dict[str, Any]
 
@@ -87,7 +90,7 @@ class CheckedUpload:
 class _FormSink:
     """Callbacks for the push parser: one file part into a file, the rest into fields."""
 
-    def __init__(self, out, charset: str) -> None:
+    def __init__(self, out: IO[bytes], charset: str) -> None:
         self.out = out
         self.charset = charset
         self.hasher = hashlib.sha256()
@@ -103,7 +106,7 @@ class _FormSink:
         self._is_file = False
         self._data = bytearray()
 
-    def callbacks(self) -> dict:
+    def callbacks(self) -> MultipartCallbacks:
         return {
             "on_part_begin": self.on_part_begin,
             "on_part_data": self.on_part_data,
@@ -222,7 +225,7 @@ async def receive_upload(request: Request, settings: Settings, staging_dir: Path
 
 
 async def _parse(
-    stream: AsyncIterator[bytes], boundary: bytes, sink: _FormSink, out, limit: int, settings: Settings
+    stream: AsyncIterator[bytes], boundary: bytes, sink: _FormSink, out: IO[bytes], limit: int, settings: Settings
 ) -> None:
     parser = MultipartParser(boundary, sink.callbacks())
     received = 0
@@ -302,7 +305,7 @@ def check_upload(staged: StagedUpload, settings: Settings) -> CheckedUpload:
     fields = {k: v for k, v in staged.fields.items() if v.strip() != ""}
     fmt_given = fields.pop(FORMAT_FIELD, None)
     try:
-        params = JobParams.model_validate(fields)
+        params = JobRequest.model_validate(fields)
     except ValidationError as exc:
         raise UploadRejected(422, _param_errors(exc), "params") from None
     if params.points is not None and params.points > settings.max_output_points:
@@ -330,6 +333,7 @@ def summarise(cloud: PointCloud) -> dict[str, Any]:
         "points": int(pts.shape[0]),
         "has_normals": cloud.normals is not None,
         "scans": cloud.scans,
+        "attributes": sorted(cloud.attributes),
         "bbox_min": pts.min(axis=0).tolist(),
         "bbox_max": pts.max(axis=0).tolist(),
     }

@@ -1,4 +1,5 @@
-"""docs/parameters.md is what scripts/parameters_doc.py makes of JobParams, and the docs' relative links resolve."""
+"""docs/parameters.md is what scripts/parameters_doc.py makes of JobRequest (JobParams and the
+service's fields), and the docs' relative links resolve."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ from urllib.parse import unquote
 
 import pytest
 
-from selfsample.params import JobParams
+from worker.request import JobRequest
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -54,7 +55,7 @@ def test_the_script_writes_the_same_file_every_time(tmp_path):
 
 def test_the_parameters_doc_has_a_row_for_every_field():
     text = DOC.read_text(encoding="utf-8")
-    for name in JobParams.model_fields:
+    for name in JobRequest.model_fields:
         assert f"| `{name}` | `--{name.replace('_', '-')}" in text, name
 
 

@@ -13,6 +13,8 @@ from __future__ import annotations
 import hashlib
 from typing import TYPE_CHECKING
 
+from worker.replies import text
+
 if TYPE_CHECKING:
     from worker.records import JobRecords
 
@@ -34,14 +36,10 @@ class IdempotencyKeys:
         if self.conn.set(name, job_id, nx=True, ex=ttl):
             return None
         existing = self.conn.get(name)
-        return _text(existing) if existing is not None else None
+        return text(existing) if existing is not None else None
 
     def release(self, owner: str, key: str, job_id: str) -> None:
         """Unbind ``key`` if it still names ``job_id`` (a submission that failed)."""
         name = self._name(owner, key)
-        if _text(self.conn.get(name) or b"") == job_id:
+        if text(self.conn.get(name) or b"") == job_id:
             self.conn.delete(name)
-
-
-def _text(value: bytes | str) -> str:
-    return value.decode() if isinstance(value, bytes) else value

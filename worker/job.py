@@ -48,6 +48,7 @@ from worker.keys import (
 from worker.preview import write_preview
 from worker.progress import JobReporter, progress_dict
 from worker.records import ACTIVE_STATES, JobRecord, JobRecords, JobState
+from worker.request import stored_params
 from worker.settings import Settings, get_settings
 from worker.storage import Storage, StorageFull, file_sha256, open_storage
 
@@ -188,7 +189,7 @@ class JobRun:
             self.storage.get_file(checkpoint_key, self.checkpoint_path)
         cloud = read_scan(local_input, fmt=record.input["format"], max_points=self.settings.max_points)
         # resolved at submission (worker.submission): the engine's own resolve is then a no-op
-        params = JobParams.model_validate(record.resolved_params or record.params)
+        params = stored_params(record.resolved_params or record.params)
         if params.device == "auto" and self.settings.device != "auto":
             params = params.model_copy(update={"device": self.settings.device})
         return cloud, params
@@ -199,7 +200,7 @@ class JobRun:
         out = self.work_dir / "out"
         out.mkdir(parents=True, exist_ok=True)
         writers: dict[str, Callable[[Path], Path]] = {
-            RESULT_PLY: lambda path: write_scan(path, result.points, result.normals),
+            RESULT_PLY: lambda path: write_scan(path, result.points, result.normals, extra=result.attributes),
             RESULT_XYZ: lambda path: write_scan(path, result.points, result.normals),
             LABELS: lambda path: write_scan(path, cloud.points, extra={"label": np.asarray(result.labels, bool)}),
             PREVIEW_INPUT: lambda path: write_preview(path, cloud.points, result.labels),

@@ -32,12 +32,13 @@ import threading
 import time
 import uuid
 from dataclasses import dataclass
-from typing import Any, cast
+from typing import Any
 
 from redis.exceptions import RedisError
 
 from worker.callback_urls import Refused, check
 from worker.records import JobRecords
+from worker.replies import members, text
 from worker.settings import Settings
 from worker.webhook_post import payload, send
 
@@ -166,24 +167,20 @@ def take(records: JobRecords, job_id: str, settings: Settings) -> Claim | None:
     found = script(keys=[outbox_key(records), delivery_key(records, job_id)], args=args)
     if not found:
         return None
-    fields = {_text(found[i]): found[i + 1] for i in range(0, len(found), 2)}
+    fields = {text(found[i]): found[i + 1] for i in range(0, len(found), 2)}
     return Claim(
         job_id=job_id,
         token=token,
         body=fields["body"] if isinstance(fields["body"], bytes) else fields["body"].encode(),
-        url=_text(fields["url"]),
-        delivery_id=_text(fields["delivery_id"]),
+        url=text(fields["url"]),
+        delivery_id=text(fields["delivery_id"]),
         tries=int(fields.get("tries", 0)),
     )
 
 
 def due(records: JobRecords, limit: int = 20) -> list[str]:
     """Job ids whose delivery may be tried now, the most overdue first."""
-    # redis-py types the reply as every ZRANGEBYSCORE shape at once; without scores it is members only
-    ids = cast(
-        "list[bytes | str]", records.conn.zrangebyscore(outbox_key(records), "-inf", time.time(), start=0, num=limit)
-    )
-    return [_text(i) for i in ids]
+    return members(records.conn.zrangebyscore(outbox_key(records), "-inf", time.time(), start=0, num=limit))
 
 
 def try_once(records: JobRecords, claim: Claim, settings: Settings) -> float | None:
@@ -284,10 +281,6 @@ def _claim_record(records: JobRecords, job_id: str, status: dict[str, Any], outb
         return False
     _save(records, job_id, status)  # the same value again, through update(): counts the write (seq)
     return True
-
-
-def _text(value: bytes | str) -> str:
-    return value.decode() if isinstance(value, bytes) else value
 
 
 def _save(records: JobRecords, job_id: str, status: dict[str, Any]) -> None:

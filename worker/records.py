@@ -19,6 +19,7 @@ slots (:mod:`worker.slots`) and the idempotency keys (:mod:`worker.idempotency`)
 
 from __future__ import annotations
 
+import builtins
 import json
 import time
 from collections.abc import Iterable
@@ -29,7 +30,9 @@ from pydantic import BaseModel, Field
 from redis import Redis
 from redis.client import Pipeline
 from redis.exceptions import WatchError
+from redis.typing import EncodableT, FieldT
 
+from worker.replies import members, scored, text
 from worker.slots import slots_key
 
 
@@ -117,7 +120,7 @@ return seq
 """
 
 
-def _encode(fields: dict[str, Any]) -> dict[str, str]:
+def _encode(fields: dict[str, Any]) -> dict[FieldT, EncodableT]:
     return {k: json.dumps(v) for k, v in fields.items()}
 
 
@@ -219,19 +222,17 @@ class JobRecords:
         """
         index = self._list_index(sorted(set(states or ()), key=lambda s: s.value), owner)
         total = int(self.conn.zcard(index))
-        ids = self.conn.zrevrange(index, offset, offset + limit - 1) if limit > 0 else []
-        records = [r for r in (self.get(_text(i)) for i in ids) if r is not None]
+        ids = members(self.conn.zrevrange(index, offset, offset + limit - 1)) if limit > 0 else []
+        records = [r for r in (self.get(i) for i in ids) if r is not None]
         return records, total
 
-    def _list_index(self, wanted: list[JobState], owner: str | None) -> str:
+    def _list_index(self, wanted: builtins.list[JobState], owner: str | None) -> str:
         """The sorted set holding exactly the jobs asked for: an index itself, or a
         short-lived union (several states) and intersection (one owner's) of them."""
-        if owner is None and not wanted:
-            return self.index_key
+        if not wanted:
+            return self.index_key if owner is None else self.owner_key(owner)
         if owner is None and len(wanted) == 1:
             return self.state_key(wanted[0])
-        if not wanted:
-            return self.owner_key(owner)
         index = f"{self.prefix}:tmp:list:{owner or '*'}:{'+'.join(s.value for s in wanted)}"
         with self.conn.pipeline() as pipe:  # MULTI: a concurrent twin computes the same set
             if len(wanted) == 1:
@@ -254,16 +255,16 @@ class JobRecords:
             return 0
         seen = 0
         start = 0
-        while ids_scores := self.conn.zrange(self.index_key, start, start + batch - 1, withscores=True):
+        while ids_scores := scored(self.conn.zrange(self.index_key, start, start + batch - 1, withscores=True)):
             start += len(ids_scores)
             with self.conn.pipeline(transaction=False) as pipe:
                 for job_id, _ in ids_scores:
-                    pipe.hget(self.key(_text(job_id)), "owner")
+                    pipe.hget(self.key(job_id), "owner")
                 owners = pipe.execute()
             with self.conn.pipeline(transaction=False) as pipe:
                 for (job_id, created), owner in zip(ids_scores, owners, strict=True):
                     if owner is not None and json.loads(owner) is not None:
-                        pipe.zadd(self.owner_key(json.loads(owner)), {_text(job_id): created})
+                        pipe.zadd(self.owner_key(json.loads(owner)), {job_id: created})
                 pipe.execute()
             seen += len(ids_scores)
         self.conn.set(done, "1")
@@ -283,8 +284,8 @@ class JobRecords:
         event = json.dumps(fields)
         fields["updated_at"] = time.time()
         args: list[str | int] = [EVENTS_MAXLEN, event]
-        for k, v in _encode(fields).items():
-            args += [k, v]
+        for k, v in fields.items():
+            args += [k, json.dumps(v)]
         keys = [self.key(job_id), self.events_key(job_id)]
         return bool(self._update_existing(keys=keys, args=args))
 
@@ -367,9 +368,5 @@ class JobRecords:
             pipe.execute()
 
 
-def _text(value: bytes | str) -> str:
-    return value.decode() if isinstance(value, bytes) else value
-
-
 def _decode(raw: dict[bytes | str, bytes | str]) -> JobRecord:
-    return JobRecord(**{_text(k): json.loads(v) for k, v in raw.items()})
+    return JobRecord(**{text(k): json.loads(v) for k, v in raw.items()})

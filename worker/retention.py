@@ -33,6 +33,7 @@ from redis import Redis
 from worker import queue as jobqueue
 from worker.keys import job_prefix
 from worker.records import TERMINAL_STATES, JobRecord, JobRecords
+from worker.replies import members, text
 from worker.settings import Settings
 from worker.storage import Storage, open_storage
 
@@ -94,13 +95,14 @@ def sweep(
     if retention_days <= 0:
         return SweepReport()
     now = time.time() if now is None else now
-    report = SweepReport(cutoff=now - retention_days * DAY)
+    cutoff = now - retention_days * DAY
+    report = SweepReport(cutoff=cutoff)
     for state in sorted(TERMINAL_STATES, key=lambda s: s.value):
         index = records.state_key(state)
         offset = 0  # a removed job leaves the index: the next chunk starts after the kept ones
-        while ids := records.conn.zrangebyscore(index, "-inf", report.cutoff, start=offset, num=_CHUNK):
+        while ids := members(records.conn.zrangebyscore(index, "-inf", cutoff, start=offset, num=_CHUNK)):
             kept = len(ids)
-            for record in _finished_before(records, ids, report.cutoff):
+            for record in _finished_before(records, ids, cutoff):
                 if limit is not None and len(report.expired) >= limit:
                     report.more = True
                     return report
@@ -122,7 +124,7 @@ def _finished_before(records: JobRecords, ids: list[str], cutoff: float) -> list
     """The terminal jobs among ``ids`` that finished before ``cutoff``."""
     with records.conn.pipeline(transaction=False) as pipe:
         for job_id in ids:
-            pipe.hmget(records.key(_text(job_id)), ["finished_at", "updated_at"])
+            pipe.hmget(records.key(job_id), ["finished_at", "updated_at"])
         stamps = pipe.execute()
     due = []
     for job_id, (finished, updated) in zip(ids, stamps, strict=True):
@@ -131,7 +133,7 @@ def _finished_before(records: JobRecords, ids: list[str], cutoff: float) -> list
             stamp = json.loads(updated)
         if stamp is None or stamp >= cutoff:
             continue
-        record = records.get(_text(job_id))
+        record = records.get(text(job_id))
         if record is not None and record.state.terminal:
             due.append(record)
     return due
@@ -187,7 +189,3 @@ def periodic_sweep(conn: Redis, settings: Settings) -> SweepReport | None:
     if report.more:
         conn.delete(turn)  # a backlog: the next maintenance, of any worker, goes on with it
     return report
-
-
-def _text(value: bytes | str) -> str:
-    return value.decode() if isinstance(value, bytes) else value

@@ -18,17 +18,18 @@ from __future__ import annotations
 
 import logging
 import uuid
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from redis import Redis
 
-from selfsample.params import JobParams
 from worker import queue as jobqueue
 from worker.idempotency import IdempotencyKeys
 from worker.keys import input_name, job_key, job_prefix
 from worker.records import JobRecord, JobRecords
+from worker.request import JobRequest
 from worker.settings import Settings
 from worker.slots import Slots
 from worker.storage import Storage
@@ -88,7 +89,7 @@ def submit(
     fingerprint: str,
     input_path: Path,
     fmt: str,
-    params: JobParams,
+    params: JobRequest,
     input_info: dict[str, Any],
 ) -> Submitted:
     """Make a job of a checked upload, or return the job ``idempotency_key`` already names.
@@ -161,7 +162,7 @@ def create_job(
     job_id: str,
     input_path: Path,
     fmt: str,
-    params: JobParams,
+    params: JobRequest,
     input_info: dict[str, Any],
     fingerprint: str | None = None,
     owner: str | None = None,
@@ -177,7 +178,8 @@ def create_job(
         record = records.create(
             job_id,
             params=params.model_dump(mode="json"),
-            resolved_params=params.resolved().model_dump(mode="json"),  # the one resolve: the worker runs these
+            # the one resolve, of the engine's part: the worker runs these
+            resolved_params=params.engine_params().resolved().model_dump(mode="json"),
             input={**input_info, "format": fmt, "key": key, "filename_local": name},
             label=params.label,
             fingerprint=fingerprint,
@@ -193,7 +195,11 @@ def create_job(
 def _undo(records: JobRecords, storage: Storage, job_id: str) -> None:
     """Best-effort removal of a half-created job; each step runs even if another fails
     (with Redis down, the record cannot be deleted but the stored file still can)."""
-    for step in (lambda: storage.delete_prefix(job_prefix(job_id)), lambda: records.delete(job_id)):
+    steps: tuple[Callable[[], object], ...] = (
+        lambda: storage.delete_prefix(job_prefix(job_id)),
+        lambda: records.delete(job_id),
+    )
+    for step in steps:
         try:
             step()
         except Exception:

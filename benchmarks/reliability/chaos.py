@@ -173,7 +173,7 @@ class Chaos:
     # -- one job ----------------------------------------------------------------
 
     def submit(self, scan: Path, params: dict[str, str]) -> str:
-        from selfsample.params import JobParams
+        from worker.request import JobRequest
         from worker.submission import create_job
 
         job_id = uuid.uuid4().hex
@@ -185,7 +185,7 @@ class Chaos:
             job_id=job_id,
             input_path=scan,
             fmt=scan.suffix.lstrip("."),
-            params=JobParams.model_validate(params),
+            params=JobRequest.model_validate(params),
             input_info={"filename": scan.name},
         )
         return job_id

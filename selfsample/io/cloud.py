@@ -7,7 +7,7 @@ same points are accepted or refused with the same message.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -30,12 +30,16 @@ class PointCloud:
     columns 4-6 that are unit vectors); the labelling re-estimates its own.
     ``scans`` is how many scans the file held and the reader merged into
     ``points`` (an E57 file can hold several, each with its own pose); every
-    other format holds one.
+    other format holds one. ``attributes`` are the per-point fields the file
+    carried besides position and normal, each an (N,) array under a PLY-style
+    name: ``red``, ``green``, ``blue`` (colour), ``intensity``, ``classification``,
+    or the file's own name for any other scalar field.
     """
 
     points: np.ndarray  # (N, 3) float64
     normals: np.ndarray | None = None  # (N, 3) float64
     scans: int = 1
+    attributes: dict[str, np.ndarray] = field(default_factory=dict)
 
     def __len__(self) -> int:
         return int(self.points.shape[0])

@@ -5,7 +5,8 @@ An E57 file holds any number of scans, each in its own frame with a pose
 file's frame. All of them are read, each pose applied (``p' = R p + t``),
 and the points concatenated; the cloud's ``scans`` says how many were
 merged. Invalid points (``cartesianInvalidState`` set) are dropped; a scan
-in spherical coordinates is converted first.
+in spherical coordinates is converted first. Colour and intensity become the
+cloud's ``red``, ``green``, ``blue`` and ``intensity`` where every scan has them.
 
 The library believes each scan's declared point count (it allocates its
 buffers up front), so the counts are bounded by ``max_points`` and by the
@@ -40,7 +41,7 @@ def read_e57(path: Path, max_points: int | None) -> PointCloud:
         e57.path = str(path)
         e57.image_file = libe57.ImageFile(str(path), "r")
         try:
-            parts = _read_scans(path, e57, max_points)
+            parts, attributes = _read_scans(path, e57, max_points)
         finally:
             e57.close()
     except ScanError:
@@ -51,10 +52,14 @@ def read_e57(path: Path, max_points: int | None) -> PointCloud:
         raise ScanError(f"{path.name}: the E57 file holds no scans")
     points = np.concatenate(parts) if len(parts) > 1 else parts[0]
     check_finite(path.name, points, lambda i: f"point {i} of the merged scans")
-    return PointCloud(points=points, scans=len(parts))
+    return PointCloud(points=points, scans=len(parts), attributes=attributes)
 
 
-def _read_scans(path: Path, e57: Any, max_points: int | None) -> list[np.ndarray]:
+_E57_FIELDS = {"colorRed": "red", "colorGreen": "green", "colorBlue": "blue", "intensity": "intensity"}
+
+
+def _read_scans(path: Path, e57: Any, max_points: int | None) -> tuple[list[np.ndarray], dict[str, np.ndarray]]:
+    """Each scan's points in the file's frame, and the colour and intensity every scan records."""
     count = int(e57.scan_count)
     headers = [e57.get_header(i) for i in range(count)]
     declared = sum(int(h.point_count) for h in headers)
@@ -65,12 +70,19 @@ def _read_scans(path: Path, e57: Any, max_points: int | None) -> list[np.ndarray
         raise ScanError(
             f"{path.name}: the file is truncated or its header is wrong: it declares {declared} points in {size} bytes"
         )
-    parts = []
+    parts, fields = [], []
     for index, header in enumerate(headers):
-        data = e57.read_scan(index, ignore_missing_fields=True, transform=False)
+        data = e57.read_scan(index, intensity=True, colors=True, ignore_missing_fields=True, transform=False)
         local = np.column_stack([np.asarray(data[c], dtype=np.float64) for c in _cartesian(data)])
         parts.append(_to_file_frame(path, index, local, header))
-    return parts
+        fields.append({name: np.asarray(data[key]) for key, name in _E57_FIELDS.items() if key in data})
+    shared = set.intersection(*(set(f) for f in fields)) if fields else set()
+    attributes = {
+        name: np.concatenate([f[name] for f in fields])
+        for name in _E57_FIELDS.values()
+        if name in shared and all(len(f[name]) == len(p) for f, p in zip(fields, parts, strict=True))
+    }
+    return parts, attributes
 
 
 def _cartesian(data: dict[str, np.ndarray]) -> tuple[str, str, str]:

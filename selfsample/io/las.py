@@ -1,7 +1,10 @@
 """LAS and LAZ (LiDAR) scans, through ``laspy`` and its ``lazrs`` backend for LAZ.
 
-Only the scaled x y z of every point record are read; intensity, returns,
-classes and colours are not. laspy believes the header's point count (it
+The scaled x y z of every point record are read, and as attributes its
+intensity, class and colour and any extra-bytes field, each where the file
+records it (a field that is zero throughout is left out: LAS stores zero
+where the scanner recorded nothing); return numbers, scan angles and GPS
+times are not. laspy believes the header's point count (it
 allocates the records up front), so the count is bounded first: by the bytes
 after the header for LAS, by ``max_points`` and a generous compression ratio
 for LAZ.
@@ -51,6 +54,7 @@ def read_las(path: Path, max_points: int | None) -> PointCloud:
                     np.asarray(records.z, np.float64),
                 ]
             )
+            attributes = _las_attributes(records)
     except ScanError:
         raise
     except OSError:
@@ -62,7 +66,22 @@ def read_las(path: Path, max_points: int | None) -> PointCloud:
             f"{path.name}: the file is truncated: its header declares {count} points, {points.shape[0]} could be read"
         )
     check_finite(path.name, points, lambda i: f"point {i}")
-    return PointCloud(points=points)
+    return PointCloud(points=points, attributes=attributes)
+
+
+_LAS_FIELDS = ("intensity", "classification", "red", "green", "blue")
+
+
+def _las_attributes(records: laspy.ScaleAwarePointRecord) -> dict[str, np.ndarray]:
+    """The standard fields worth carrying and every extra-bytes scalar, skipping all-zero ones."""
+    dimensions = set(records.point_format.dimension_names)
+    extra = [name for name in records.point_format.extra_dimension_names if name.isidentifier()]
+    attributes = {}
+    for name in [n for n in _LAS_FIELDS if n in dimensions] + extra:
+        values = np.asarray(records[name])
+        if values.ndim == 1 and values.size and values.any():
+            attributes[name] = values.copy()
+    return attributes
 
 
 def _check_record_counts(path: Path, head: bytes) -> None:

@@ -48,7 +48,7 @@ def read_ply(path: Path, max_points: int | None) -> PointCloud:
         raise ScanError(f"{path.name}: vertex coordinates are not numbers ({exc})") from None
     points = points.reshape(-1, 3)
     check_finite(path.name, points, lambda i: f"vertex {i}")
-    return PointCloud(points=points, normals=_ply_normals(vertex))
+    return PointCloud(points=points, normals=_ply_normals(vertex), attributes=_ply_attributes(vertex))
 
 
 def _columns(vertex: plyfile.PlyElement, names: tuple[str, str, str]) -> np.ndarray:
@@ -156,6 +156,16 @@ def _vertex_element(name: str, data: plyfile.PlyData) -> plyfile.PlyElement:
     if "vertex" in names:
         raise ScanError(f"{name}: the PLY 'vertex' element has no x, y and z properties")
     raise ScanError(f"{name}: the PLY file has no vertex element (elements: {', '.join(names) or 'none'})")
+
+
+def _ply_attributes(vertex: plyfile.PlyElement) -> dict[str, np.ndarray]:
+    """Every scalar vertex property but position and normal (colour, intensity, ...), as read."""
+    taken = _RESERVED_NAMES | {name for names in _NORMAL_NAMES for name in names}
+    return {
+        prop.name: np.asarray(vertex[prop.name])
+        for prop in vertex.properties
+        if prop.name not in taken and not isinstance(prop, plyfile.PlyListProperty) and prop.name.isidentifier()
+    }
 
 
 def _ply_normals(vertex: plyfile.PlyElement) -> np.ndarray | None:

@@ -126,7 +126,8 @@ def result_preview(storage: Storage, record: JobRecord, limit: int, tmp: Path) -
         dist, idx = cKDTree(ref).query(points, k=1, workers=1)
         displacement = dist
         labels = ref_labels[idx] if ref_labels is not None else None
-    return Preview(points, labels, displacement, int(record.result.get("points") or points.shape[0]))
+    total = (record.result or {}).get("points") or points.shape[0]
+    return Preview(points, labels, displacement, int(total))
 
 
 def _cache_key(record: JobRecord, which: str, limit: int) -> str | None:
@@ -162,7 +163,7 @@ def build_preview(
     """The encoded preview and its headers, from the cache when possible; ``job_exists``
     says whether the job's record is still there (a DELETE may run while this builds)."""
     cache = _cache_key(record, which, limit)
-    meta_key = cache + ".meta" if cache else None
+    meta_key = f"{cache}.meta"
     if cache and storage.exists(cache) and storage.exists(meta_key):
         with storage.open_read(meta_key) as f:
             headers = dict(line.split("=", 1) for line in f.read().decode().splitlines() if "=" in line)

@@ -8,8 +8,9 @@ from urllib.parse import urlparse
 import pytest
 from playwright.sync_api import expect
 
-from selfsample.params import MODE_DEFAULTS, JobParams
+from selfsample.params import MODE_DEFAULTS
 from tests.browser.conftest import watch_csp
+from worker.request import JobRequest
 
 pytestmark = pytest.mark.slow
 
@@ -18,8 +19,8 @@ def test_params_description_lists_every_job_parameter_with_its_default(dashboard
     resp = dashboard.client.get("/dashboard/params.json")
     assert resp.status_code == 200
     fields = {f["name"]: f for f in resp.json()["fields"]}
-    assert list(fields) == list(JobParams.model_fields)
-    for name, info in JobParams.model_fields.items():
+    assert list(fields) == list(JobRequest.model_fields)  # the engine's and the service's, as the API takes them
+    for name, info in JobRequest.model_fields.items():
         default = info.default.value if hasattr(info.default, "value") else info.default
         assert fields[name]["default"] == default, name
         assert fields[name]["description"] == info.description, name

@@ -1,7 +1,4 @@
-"""JobParams (selfsample/params.py), the one model of job options: what it accepts and what it refuses.
-
-``callback_url``: its shape is checked here; which hosts may be called is not
-(the deployment's allow-list, checked by the service)."""
+"""JobParams (selfsample/params.py), the one model of the engine's job options: what it accepts and what it refuses."""
 
 from __future__ import annotations
 
@@ -18,29 +15,11 @@ def test_unknown_post_filter_is_a_validation_error():
         JobParams(post_filter_passes=0)
 
 
-@pytest.mark.parametrize(
-    "url", ["http://127.0.0.1:8080/hook", "https://station-7.lab/jobs/done?site=3", "http://[::1]:9000/"]
-)
-def test_http_and_https_urls_are_accepted_unchanged(url):
-    assert JobParams(callback_url=url).callback_url == url
-
-
-@pytest.mark.parametrize(
-    "url, reason",
-    [
-        ("ftp://station/hook", "http:// or https://"),
-        ("file:///etc/passwd", "http:// or https://"),
-        ("station-7.lab/hook", "http:// or https://"),
-        ("http:///hook", "must name a host"),
-        ("https://user:pw@station/hook", "credentials"),
-        ("http://station:99999/", "not a valid URL"),
-        ("http://station/a b", "spaces or control characters"),
-        ("http://station/\r\nX-Injected: 1", "spaces or control characters"),
-    ],
-)
-def test_other_urls_are_refused_with_a_reason(url, reason):
-    with pytest.raises(ValidationError, match=reason):
-        JobParams(callback_url=url)
+def test_the_engine_takes_no_service_fields():
+    with pytest.raises(ValidationError, match="callback_url"):
+        JobParams(callback_url="https://station.example/done")
+    with pytest.raises(ValidationError, match="label"):
+        JobParams(label="scan 1")
 
 
 def test_noisy_modes_default_to_the_plane_loss_and_sparse_to_plain_distances():

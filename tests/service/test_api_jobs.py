@@ -12,6 +12,7 @@ import pytest
 from harness.api import wait_for_state
 from harness.jobs import TINY_JOB
 from harness.shapes import cube_points, write_cube
+from selfsample.io import write_scan
 
 pytestmark = pytest.mark.slow
 
@@ -23,8 +24,12 @@ def worker(workers):
 
 @pytest.fixture(scope="module")
 def finished_ply_job(api, worker, tmp_path_factory):
-    """One tiny PLY job run to the end; several tests read what it produced."""
-    scan = write_cube(tmp_path_factory.mktemp("scan") / "cube.ply")
+    """One tiny PLY job, of a cube whose x > 0 half is red and the rest blue, run to the
+    end; several tests read what it produced."""
+    points = cube_points(2000)
+    red = (points[:, 0] > 0).astype(np.uint8) * 255
+    colours = {"red": red, "green": np.zeros(2000, np.uint8), "blue": 255 - red}
+    scan = write_scan(tmp_path_factory.mktemp("scan") / "cube.ply", points, extra=colours)
     with api.client() as c:
         r = c.post("/v1/jobs", files={"file": ("cube.ply", scan.read_bytes())}, data=TINY_JOB)
         assert r.status_code == 202, r.text
@@ -38,6 +43,7 @@ def test_post_answers_202_with_location_and_queued_job(finished_ply_job):
     assert response.headers["location"] == f"/v1/jobs/{body['id']}"
     assert body["state"] == "queued"
     assert body["input"]["points"] == 2000 and body["input"]["format"] == "ply"
+    assert body["input"]["attributes"] == ["blue", "green", "red"]
     assert body["params"]["max_iterations"] == 12
     assert response.headers["retry-after"] == "5"
 
@@ -57,6 +63,8 @@ def test_ply_job_succeeds_and_downloads_a_ply_with_the_requested_point_count(api
     assert {"x", "y", "z", "nx", "ny", "nz"} <= set(vertex.data.dtype.names)
     pts = np.stack([vertex["x"], vertex["y"], vertex["z"]], axis=1)
     assert np.all(np.isfinite(pts)) and np.abs(pts).max() < 3  # in the input's frame (a 2-unit cube)
+    red_half = pts[:, 0] > 0.2  # clear of the colour boundary at x = 0
+    assert (vertex["red"][red_half] == 255).mean() > 0.95 and (vertex["blue"][pts[:, 0] < -0.2] == 255).mean() > 0.95
 
 
 def test_same_job_downloads_as_xyz_text(api, finished_ply_job):

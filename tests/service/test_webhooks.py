@@ -19,6 +19,7 @@ from harness.jobs import TINY_JOB
 from harness.settings import fast_settings
 from harness.shapes import cube_points, write_cube
 from harness.waiting import wait_until
+from harness.webhook_jobs import TO_LOOPBACK
 from harness.webhook_receiver import Listener, Receiver
 from harness.workers import WorkerFactory
 from selfsample.io import write_scan
@@ -32,9 +33,7 @@ def service_settings(redis_server, tmp_path_factory):
     return fast_settings(
         tmp_path_factory.mktemp("service"),
         redis_server.url,
-        webhook_allowed_hosts="127.0.0.1",
-        webhook_allowed_networks="127.0.0.0/8",  # the receiver is on loopback
-        webhook_allowed_ports="1024-65535",  # on a free port
+        **TO_LOOPBACK,
         webhook_secret=SECRET,
         webhook_attempts=3,
         webhook_timeout=3,

@@ -19,9 +19,9 @@ from redis import Redis
 from harness.jobs import TINY_JOB
 from harness.shapes import write_cube
 from harness.waiting import wait_until
-from selfsample.params import JobParams
 from worker.keys import CHECKPOINT, job_key
 from worker.records import JobRecords, JobState
+from worker.request import JobRequest
 from worker.storage import open_storage
 from worker.submission import create_job
 
@@ -52,7 +52,7 @@ def test_a_planted_checkpoint_fails_the_job_with_a_reason_and_runs_nothing(servi
         job_id=job_id,
         input_path=scan,
         fmt="ply",
-        params=JobParams.model_validate(TINY_JOB),
+        params=JobRequest.model_validate(TINY_JOB),
         input_info={"filename": scan.name, "points": 2000},
     )
     marker, planted = tmp_path / "ran", tmp_path / "checkpoint.pt"

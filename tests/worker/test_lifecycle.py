@@ -8,12 +8,12 @@ import pytest
 from rq.job import Job, JobStatus
 
 from harness.settings import fast_settings
-from selfsample.params import JobParams
 from worker import lifecycle
 from worker import queue as jobqueue
 from worker.keys import job_key, job_prefix
 from worker.lifecycle import AlreadyFinished, LifecycleRefused, StillRunning
 from worker.records import ACTIVE_STATES, JobRecord, JobRecords, JobState
+from worker.request import JobRequest
 from worker.storage import LocalStorage
 from worker.submission import create_job
 
@@ -46,7 +46,7 @@ def _queued(records: JobRecords, storage: LocalStorage, settings, tmp_path) -> J
         job_id=uuid.uuid4().hex,
         input_path=scan,
         fmt="ply",
-        params=JobParams(),
+        params=JobRequest(),
         input_info={"filename": scan.name},
     )
     storage.put_bytes(job_key(record.id, "preview/input-raw-10.bin"), b"cached")

@@ -15,6 +15,7 @@ from selfsample.params import JobParams, Mode
 from worker import scratch
 from worker.job import JobRun
 from worker.records import JobRecords
+from worker.request import JobRequest
 from worker.storage import LocalStorage
 from worker.submission import create_job
 
@@ -45,7 +46,7 @@ def records(redis_server, settings) -> JobRecords:
     return JobRecords(redis_server.client(), settings.redis_prefix)
 
 
-def _submit(records, settings, tmp_path, params: JobParams):
+def _submit(records, settings, tmp_path, params: JobRequest):
     scan = tmp_path / "scan.ply"
     write_scan(scan, np.random.default_rng(0).random((500, 3)))
     return create_job(
@@ -62,13 +63,13 @@ def _submit(records, settings, tmp_path, params: JobParams):
 
 
 def test_submission_stores_the_clients_params_and_the_resolved_ones(records, settings, tmp_path):
-    params = JobParams(mode="sparse", max_iterations=40)
+    params = JobRequest(mode="sparse", max_iterations=40)
     record = _submit(records, settings, tmp_path, params)
     stored = records.get(record.id)
     assert stored is not None
     assert stored.params == params.model_dump(mode="json")  # what the API shows is what was sent
     assert stored.params["k"] is None
-    assert stored.resolved_params == params.resolved().model_dump(mode="json")
+    assert stored.resolved_params == params.engine_params().resolved().model_dump(mode="json")
     assert stored.resolved_params["k"] is not None and stored.resolved_params["even_density"] is True
 
 
@@ -84,7 +85,7 @@ def _loaded_params(records, settings, job_id) -> JobParams:
 
 
 def test_the_worker_runs_the_stored_resolved_params(records, settings, tmp_path):
-    record = _submit(records, settings, tmp_path, JobParams(mode="sharp"))
+    record = _submit(records, settings, tmp_path, JobRequest(mode="sharp"))
     records.update(record.id, resolved_params={**record.resolved_params, "k": 7})  # what the record says wins
     params = _loaded_params(records, settings, record.id)
     assert params.k == 7 and params.chamfer == "plane"
@@ -92,8 +93,18 @@ def test_the_worker_runs_the_stored_resolved_params(records, settings, tmp_path)
 
 
 def test_a_record_without_resolved_params_runs_its_params(records, settings, tmp_path):
-    record = _submit(records, settings, tmp_path, JobParams(mode="sharp", k=9))
+    record = _submit(records, settings, tmp_path, JobRequest(mode="sharp", k=9))
     records.conn.hdel(records.key(record.id), "resolved_params")  # a job queued before they were stored
     assert records.get(record.id).resolved_params is None
     params = _loaded_params(records, settings, record.id)
     assert params.k == 9 and params.chamfer is None  # the engine resolves the rest, as before
+
+
+def test_the_service_fields_stay_in_params_and_never_reach_the_engine(records, settings, tmp_path):
+    asked = JobRequest(mode="sharp", k=11, label="station 3", callback_url="https://station.example/done")
+    record = _submit(records, settings, tmp_path, asked)
+    assert record.params["label"] == "station 3" and record.params["callback_url"] == "https://station.example/done"
+    assert "label" not in record.resolved_params and "callback_url" not in record.resolved_params
+    records.conn.hdel(records.key(record.id), "resolved_params")  # the worker falls back to params, as submitted
+    params = _loaded_params(records, settings, record.id)
+    assert type(params) is JobParams and params.k == 11

@@ -18,9 +18,9 @@ from redis import Redis
 from harness.jobs import LONG_JOB, TINY_JOB
 from harness.shapes import write_cube
 from harness.waiting import wait_until
-from selfsample.params import JobParams
 from worker.keys import CHECKPOINT, job_key
 from worker.records import JobRecords, JobState
+from worker.request import JobRequest
 from worker.storage import open_storage
 from worker.submission import create_job
 
@@ -47,7 +47,7 @@ def submit(stack, settings, tmp_path: Path, fields: dict) -> str:
         job_id=job_id,
         input_path=scan,
         fmt="ply",
-        params=JobParams.model_validate(fields),
+        params=JobRequest.model_validate(fields),
         input_info={"filename": scan.name, "points": 2000},
     )
     return job_id

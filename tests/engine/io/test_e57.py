@@ -13,11 +13,17 @@ from tests.engine.io.scans import cloud, expect_error
 QUARTER_TURN_Z = np.array([np.cos(np.pi / 4), 0.0, 0.0, np.sin(np.pi / 4)])  # w x y z: 90 degrees about z
 
 
-def write_e57(path: Path, scans: list[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> Path:
-    """(points, rotation quaternion w x y z, translation) per scan."""
+def write_e57(
+    path: Path,
+    scans: list[tuple[np.ndarray, np.ndarray, np.ndarray]],
+    fields: list[dict[str, np.ndarray]] | None = None,
+) -> Path:
+    """(points, rotation quaternion w x y z, translation) per scan, and per scan its other
+    E57 fields (``colorRed``, ``intensity``, ...)."""
     e57 = pye57.E57(str(path), mode="w")
-    for points, rotation, translation in scans:
+    for index, (points, rotation, translation) in enumerate(scans):
         columns = {f"cartesian{c}": np.ascontiguousarray(points[:, i]) for i, c in enumerate("XYZ")}
+        columns.update((fields or [{}] * len(scans))[index])
         e57.write_scan_raw(columns, rotation=rotation, translation=translation)
     e57.close()
     return path
@@ -74,3 +80,18 @@ def test_e57_named_file_without_the_signature_is_refused(tmp_path):
 def test_e57_points_above_the_limit_are_refused_before_reading(tmp_path):
     path, _, _ = two_scans(tmp_path)
     expect_error(path, "350 points in 2 scans is more than the maximum of 300", max_points=300)
+
+
+def test_colour_and_intensity_of_every_scan_are_carried_as_attributes(tmp_path):
+    a, b = cloud(200, seed=1), cloud(150, seed=2)
+    shades = [np.full(len(a), 200, np.uint8), np.full(len(b), 30, np.uint8)]
+    fields = [
+        {"colorRed": s, "colorGreen": s // 2, "colorBlue": s // 4, "intensity": s.astype(np.float32) / 255}
+        for s in shades
+    ]
+    identity = np.array([1.0, 0, 0, 0])
+    path = write_e57(tmp_path / "coloured.e57", [(a, identity, np.zeros(3)), (b, identity, np.zeros(3))], fields)
+    got = read_scan(path)
+    assert sorted(got.attributes) == ["blue", "green", "intensity", "red"]
+    assert got.attributes["red"].tolist() == [200] * len(a) + [30] * len(b)
+    assert np.allclose(got.attributes["intensity"][: len(a)], 200 / 255, atol=1e-3)

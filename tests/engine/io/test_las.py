@@ -71,3 +71,15 @@ def test_laz_chunk_table_claiming_billions_of_chunks_is_refused_before_lazrs_all
     data[table + 4 : table + 8] = (2_009_010_564).to_bytes(4, "little")
     path.write_bytes(bytes(data))
     expect_error(path, "scan.laz", "chunk table is wrong", "2009010564 chunks")
+
+
+def test_colour_intensity_and_class_are_carried_and_fields_never_recorded_are_not(tmp_path):
+    pts = cloud()
+    ramp = np.arange(N, dtype=np.uint16)
+    fields = {"red": ramp * 7, "green": ramp * 3, "blue": ramp, "intensity": ramp + 1, "classification": ramp % 3}
+    got = read_scan(harness_write_las(tmp_path / "coloured.las", pts, fields=fields))
+    assert sorted(got.attributes) == ["blue", "classification", "green", "intensity", "red"]
+    for name, values in fields.items():
+        assert got.attributes[name].tolist() == values.tolist(), name
+    plain = read_scan(write_las(tmp_path / "plain.las", pts))
+    assert plain.attributes == {}  # LAS stores zeros where nothing was recorded

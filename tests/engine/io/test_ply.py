@@ -29,7 +29,7 @@ def test_read_ply_every_encoding_and_coordinate_type_gives_the_written_points(tm
 @pytest.mark.parametrize(
     "text,byte_order", [(True, "="), (False, "<"), (False, ">")], ids=["ascii", "binary_le", "binary_be"]
 )
-def test_read_ply_keeps_normals_and_ignores_colours_intensity_and_faces(tmp_path, text, byte_order):
+def test_read_ply_keeps_normals_colours_and_intensity_and_ignores_faces(tmp_path, text, byte_order):
     points, normals = cloud(), unit_normals()
     path = tmp_path / "scan.ply"
     write_ply(path, points, text=text, byte_order=byte_order, normals=normals, colours=True, intensity=True, faces=True)
@@ -37,6 +37,17 @@ def test_read_ply_keeps_normals_and_ignores_colours_intensity_and_faces(tmp_path
     np.testing.assert_allclose(result.points, points.astype("f4"), rtol=1e-6)
     assert result.normals is not None
     np.testing.assert_allclose(result.normals, normals.astype("f4"), rtol=1e-6)
+    assert sorted(result.attributes) == ["blue", "green", "intensity", "red"]
+    assert result.attributes["red"].dtype == np.uint8 and (result.attributes["red"] == 200).all()
+    assert np.allclose(result.attributes["intensity"], 0.5)
+
+
+def test_attributes_written_to_ply_read_back_unchanged(tmp_path):
+    points = cloud()
+    extra = {"red": np.arange(len(points)) % 256, "intensity": np.linspace(0, 1, len(points)).astype(np.float32)}
+    result = read_scan(write_scan(tmp_path / "out.ply", points, extra=extra))
+    assert result.attributes["red"].tolist() == extra["red"].tolist()
+    assert result.attributes["intensity"].tolist() == extra["intensity"].tolist()
 
 
 def test_read_ply_with_faces_takes_only_the_vertices(tmp_path):
