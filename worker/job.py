@@ -61,10 +61,32 @@ FINISH_RETRY_DELAYS = (1, 2, 4, 8, 15, 30, 60)
 def run_job(job_id: str) -> dict[str, Any]:
     """Entry point RQ calls (by name, ``worker.job.run_job``)."""
     settings = get_settings()
+    lower_priority(settings.job_nice)
     conn = _connection(settings)
     records = JobRecords(conn, settings.redis_prefix)
     storage = open_storage(settings.storage_url)
     return JobRun(job_id, records, storage, settings).run()
+
+
+def lower_priority(nice: int) -> None:
+    """Let training yield the cores to the API: raise this job process's niceness by ``nice``.
+
+    Where Linux groups a session's processes for the scheduler (autogroup, on by default
+    on many systems), it weighs the groups' niceness against each other, not the
+    processes', so a niced job would still take its share of the cores from an API in a
+    session of its own. Where the job's session is its worker's own (``selfsample serve``
+    starts each worker so), that group's niceness is set too; a worker started from a
+    shell shares the shell's session, which is left alone."""
+    if nice <= 0 or not hasattr(os, "nice"):
+        return
+    os.nice(nice)
+    autogroup = Path("/proc/self/autogroup")
+    if not autogroup.exists() or os.getsid(0) != os.getppid():
+        return
+    try:
+        autogroup.write_text(str(os.getpriority(os.PRIO_PROCESS, 0)))
+    except OSError:  # a read-only /proc: the process niceness stands
+        log.debug("could not set the worker session's niceness", exc_info=True)
 
 
 def _connection(settings: Settings) -> Redis:

@@ -59,6 +59,13 @@ class Settings(BaseSettings):
         "auto", description="device a worker trains on when a job says `auto`"
     )
     checkpoint_interval: int = Field(200, ge=1, description="iterations between engine checkpoints")
+    job_nice: int = Field(
+        19,
+        ge=0,
+        le=19,
+        description="niceness a job's process adds to its own (Unix): training yields the cores to the API "
+        "whenever it has requests to answer, and takes them back when it has none (0: same priority)",
+    )
     checkpoint_sync_seconds: float = Field(
         20.0, ge=0, description="least seconds between two checkpoint uploads to storage"
     )

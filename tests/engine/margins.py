@@ -1,10 +1,12 @@
 """How far the pipeline tests' quality figures sit from their bounds, over seeds and threads.
 
     .venv/bin/python -m tests.engine.margins                  # 10 seeds, 1 and 2 torch threads
-    .venv/bin/python -m tests.engine.margins --seeds 3 --threads 1
+    .venv/bin/python -m tests.engine.margins --seeds 3 --threads 1 --bf16 on
 
-A test with a fixed seed still depends on the machine: its CPU kernels and its
-thread count change the floating-point sums, so training takes another path.
+A test with a fixed seed still depends on the machine: its CPU kernels, its
+thread count, and whether it has bf16 units (then training runs under bf16
+autocast, ``selfsample.pipeline.CPU_BF16``) change the floating-point sums, so
+training takes another path.
 This runs each test's own measure (the functions in ``test_pipeline.py``) with
 other seeds (other shapes and other training seeds) at each thread count, and
 prints, per figure, the bound, the value the test sees (seed 0, one thread),
@@ -19,6 +21,7 @@ from collections.abc import Callable
 
 import torch
 
+from selfsample import pipeline
 from tests.engine import test_pipeline as tp
 
 MEASURES: dict[str, tuple[Callable[[int], dict[str, float]], tp.Bounds]] = {
@@ -35,9 +38,15 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m tests.engine.margins", description=__doc__.split("\n")[0])
     parser.add_argument("--seeds", type=int, default=10)
     parser.add_argument("--threads", default="1,2", help="torch thread counts, comma separated")
+    parser.add_argument(
+        "--bf16", choices=("auto", "on", "off"), default="auto", help="CPU bf16 autocast (auto: as this CPU has it)"
+    )
     parser.add_argument("--only", default=None, help="measures to run, comma separated: " + ", ".join(MEASURES))
     args = parser.parse_args(argv)
     names = args.only.split(",") if args.only else list(MEASURES)
+    if args.bf16 != "auto":
+        pipeline.CPU_BF16 = args.bf16 == "on"
+    print(f"bf16 autocast on CPU: {pipeline.CPU_BF16}")
     print("| measure | figure | bound | seed 0, 1 thread | worst | worst at (seed, threads) | failures |")
     print("|---|---|---|---|---|---|---|")
     for name in names:
