@@ -95,11 +95,11 @@ def _stop_on_sigint() -> Callable[[], bool]:
 
 def cmd_consolidate(args: argparse.Namespace) -> int:
     from selfsample.events import JobCanceled, Step, step_event
-    from selfsample.io import output_format, read_scan, write_scan
+    from selfsample.io import attributes_for, output_format, read_scan, write_scan
     from selfsample.pipeline import consolidate
 
     params = job_params_or_fail(args)
-    output_format(args.output)  # unknown or read-only extension: fail before training
+    kind = output_format(args.output)  # unknown or read-only extension: fail before training
     check_writable(Path(args.output))  # so does a folder that is missing or read-only
     bars = _StepBars()
     started = time.monotonic()
@@ -112,13 +112,14 @@ def cmd_consolidate(args: argparse.Namespace) -> int:
         print("selfsample: canceled; no output written", file=sys.stderr)
         return 130
     bars(step_event(Step.writing, 0.0, str(args.output)))
-    carried = result.attributes if output_format(args.output) == "ply" else {}
+    carried = attributes_for(kind, result.attributes)
     write_scan(args.output, result.points, result.normals, ascii=args.ascii, extra=carried)
     bars(step_event(Step.writing, 1.0, str(args.output)))
     bars.close()
-    if result.attributes and not carried:
+    if dropped := [name for name in result.attributes if name not in carried]:
         print(
-            f"selfsample: {', '.join(result.attributes)} not written: XYZ text holds none (write a .ply)",
+            f"selfsample: {', '.join(dropped)} not written: {kind.upper()} holds no such field "
+            "(.ply, .las and .laz hold every attribute)",
             file=sys.stderr,
         )
     print(
@@ -172,7 +173,12 @@ def add_engine_commands(sub: Any) -> None:
     p.add_argument(
         "input", help="input scan (.ply, .xyz, .txt, .pts, .csv, .las, .laz, .e57, .obj, .off; detected from content)"
     )
-    p.add_argument("-o", "--output", required=True, help="output file; .ply or .xyz picks the format")
+    p.add_argument(
+        "-o",
+        "--output",
+        required=True,
+        help="output file; its extension picks the format: .ply, .xyz, .las, .laz or .e57",
+    )
     p.add_argument("--ascii", action="store_true", help="write ascii PLY instead of binary")
     add_job_options(p)
     p.set_defaults(func=cmd_consolidate)

@@ -36,6 +36,7 @@ from typing import Any
 
 import httpx
 
+from worker.keys import result_format_of
 from worker.storage import file_sha256
 
 TERMINAL = {"succeeded", "failed", "canceled"}
@@ -223,7 +224,7 @@ class SelfsampleClient:
         leaves ``out`` as it was, when the bytes do not match.
         """
         out = Path(out)
-        fmt = fmt or ("xyz" if out.suffix.lower() in (".xyz", ".txt", ".pts") else "ply")
+        fmt = fmt or result_format_of(out)
         out.parent.mkdir(parents=True, exist_ok=True)
         url, params = f"/v1/jobs/{job_id}/result", {"format": fmt}
         if sha256 and out.is_file() and file_sha256(out) == sha256:

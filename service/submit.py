@@ -12,11 +12,11 @@ import argparse
 import os
 import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, get_args
 
 from selfsample.options import CliError, check_writable
 from service.client import ApiError, ChecksumMismatch, JobFailed, SelfsampleClient, Unreachable
-from worker.keys import result_name
+from worker.keys import STORED_RESULTS, ResultFormat, result_format_of
 
 # selfsample.io.FORMATS, spelt out: the station client does not load the readers (laspy, pye57) to name them.
 SCAN_FORMATS = ("ply", "xyz", "las", "laz", "e57", "obj", "off")
@@ -45,7 +45,9 @@ def add_submit_parser(subparsers: Any) -> None:
     p.add_argument("--api-key", default=os.environ.get("SELFSAMPLE_API_KEY"), help="API key (env SELFSAMPLE_API_KEY)")
     p.add_argument("--wait", action="store_true", help="wait until the job has finished")
     p.add_argument("-o", "--output", type=Path, help="write the result here (implies --wait)")
-    p.add_argument("--format", choices=["ply", "xyz"], help="result format (default: from -o's extension)")
+    p.add_argument(
+        "--format", choices=get_args(ResultFormat), help="result format (default: from -o's extension; else ply)"
+    )
     p.add_argument(
         "--scan-format", choices=SCAN_FORMATS, help="format of SCAN (default: the server detects it from the content)"
     )
@@ -89,8 +91,9 @@ def run_submit(args: argparse.Namespace) -> int:
             _summary(job)
             if args.output:
                 checksums = (job.get("result") or {}).get("sha256") or {}
-                fmt = args.format or ("xyz" if args.output.suffix.lower() in (".xyz", ".txt", ".pts") else "ply")
-                out = client.download(job["id"], args.output, fmt, sha256=checksums.get(result_name(fmt)))
+                fmt = args.format or result_format_of(args.output)
+                stored = STORED_RESULTS.get(fmt)  # the other formats are checked against their download's ETag
+                out = client.download(job["id"], args.output, fmt, sha256=checksums.get(stored) if stored else None)
                 print(f"wrote {out}", file=sys.stderr)
             return EXIT_OK
     except ApiError as exc:

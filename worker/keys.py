@@ -10,6 +10,9 @@ The names are also the keys of a job's ``result.files`` (and of the API's
 
 from __future__ import annotations
 
+from pathlib import Path
+from typing import Literal
+
 PREVIEW_POINTS = 200_000
 """Most points in the previews the dashboard's 3D view loads."""
 
@@ -47,6 +50,17 @@ def result_name(fmt: str) -> str:
 
 RESULT_PLY = result_name("ply")
 RESULT_XYZ = result_name("xyz")
+
+ResultFormat = Literal["ply", "ply-ascii", "xyz", "las", "laz", "e57"]
+"""What ``GET /v1/jobs/{id}/result?format=`` serves (:mod:`service.result_formats`)."""
+STORED_RESULTS = {"ply": RESULT_PLY, "xyz": RESULT_XYZ}
+"""The formats the worker stores, and their files; the others are converted from the PLY when asked for."""
+_RESULT_SUFFIXES = {".xyz": "xyz", ".txt": "xyz", ".pts": "xyz", ".las": "las", ".laz": "laz", ".e57": "e57"}
+
+
+def result_format_of(path: str | Path) -> str:
+    """The result format a local file's name asks for: its extension's, PLY for any other."""
+    return _RESULT_SUFFIXES.get(Path(path).suffix.lower(), "ply")
 
 
 def job_prefix(job_id: str) -> str:

@@ -69,8 +69,8 @@ def delete_job(records: JobRecords, storage: Storage, record: JobRecord) -> None
     A queued job is taken off the queue first (flagged canceled, so a worker that
     starts it anyway stops); a job a worker holds raises :class:`StillRunning`,
     as does a queued one that a worker started just now. The record goes before
-    the files, so a preview cached meanwhile is removed by its writer
-    (:func:`service.routes.preview.write_cache`).
+    the files, so a file cached meanwhile (a preview, a converted result) is
+    removed by its writer (:func:`service.job_cache.write_cache`).
     """
     job_id = record.id
     if record.state == JobState.queued:

@@ -8,6 +8,14 @@ merged. Invalid points (``cartesianInvalidState`` set) are dropped; a scan
 in spherical coordinates is converted first. Colour and intensity become the
 cloud's ``red``, ``green``, ``blue`` and ``intensity`` where every scan has them.
 
+Written is one scan with x y z, colour
+(8-bit, as E57 viewers expect: 16-bit LAS colour is scaled down) and
+intensity where the cloud has them; E57 has no standard field for normals
+or other scalars, so those are not written. pye57 stores coordinates as
+single floats, so they are written about the cloud's centre, which goes in
+the scan's pose (a translation, kept in double): what a reader gets back is
+within about 1e-7 of the cloud's extent of what was written.
+
 The library believes each scan's declared point count (it allocates its
 buffers up front), so the counts are bounded by ``max_points`` and by the
 bytes in the file before anything is read.
@@ -15,6 +23,8 @@ bytes in the file before anything is read.
 
 from __future__ import annotations
 
+import os
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -56,6 +66,8 @@ def read_e57(path: Path, max_points: int | None) -> PointCloud:
 
 
 _E57_FIELDS = {"colorRed": "red", "colorGreen": "green", "colorBlue": "blue", "intensity": "intensity"}
+E57_ATTRIBUTES = frozenset(_E57_FIELDS.values())
+"""The attributes an E57 file holds (as the standard's colour and intensity fields)."""
 
 
 def _read_scans(path: Path, e57: Any, max_points: int | None) -> tuple[list[np.ndarray], dict[str, np.ndarray]]:
@@ -118,3 +130,47 @@ def _reason(path: Path, exc: Exception) -> str:
     text = str(exc).split("****", 1)[0]  # libE57Format's message, before its debug dump
     text = text.replace(str(path), path.name).strip() or type(exc).__name__
     return " ".join(text.split())[:200]
+
+
+# --------------------------------------------------------------------------- writing
+
+
+def write_e57(path: Path, points: np.ndarray, extra: dict[str, np.ndarray]) -> None:
+    """Write one scan atomically: libE57Format writes to a path, so through a temp file renamed when done."""
+    centre = (points.min(axis=0) + points.max(axis=0)) / 2 if len(points) else np.zeros(3)
+    local = points - centre
+    data = {"cartesianX": local[:, 0], "cartesianY": local[:, 1], "cartesianZ": local[:, 2]}
+    if all(c in extra for c in ("red", "green", "blue")):
+        data.update({f"color{c.title()}": _colour8(extra[c]) for c in ("red", "green", "blue")})
+    if "intensity" in extra:
+        data["intensity"] = np.asarray(extra["intensity"], dtype=np.float32)
+    data = {key: np.ascontiguousarray(values) for key, values in data.items()}
+    if not path.parent.is_dir():
+        raise ScanError(f"cannot write {path}: the folder {path.parent} does not exist")
+    fd, temp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        writer = pye57.E57(temp, mode="w")
+        try:
+            writer.write_scan_raw(data, name=path.stem, rotation=np.array([1.0, 0, 0, 0]), translation=centre)
+        finally:
+            writer.close()
+        with open(temp, "rb") as done:
+            os.fsync(done.fileno())
+        os.chmod(temp, 0o644)
+        os.replace(temp, path)
+    except BaseException as exc:
+        Path(temp).unlink(missing_ok=True)
+        if isinstance(exc, OSError):
+            raise ScanError(f"cannot write {path}: {exc.strerror or exc}") from None
+        if isinstance(exc, Exception) and not isinstance(exc, ScanError):
+            raise ScanError(f"cannot write {path}: {_reason(Path(temp), exc)}") from None
+        raise
+
+
+def _colour8(values: np.ndarray) -> np.ndarray:
+    """E57 colour as 8 bits: 16-bit channels (LAS) are scaled down, 8-bit ones kept."""
+    values = np.asarray(values)
+    if values.dtype != np.uint8 and values.size and values.max() > 255:
+        values = np.rint(values.astype(np.float64) / 257.0)
+    return np.clip(values, 0, 255).astype(np.uint8)

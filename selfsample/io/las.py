@@ -4,20 +4,30 @@ The scaled x y z of every point record are read, and as attributes its
 intensity, class and colour and any extra-bytes field, each where the file
 records it (a field that is zero throughout is left out: LAS stores zero
 where the scanner recorded nothing); return numbers, scan angles and GPS
-times are not. laspy believes the header's point count (it
-allocates the records up front), so the count is bounded first: by the bytes
-after the header for LAS, by ``max_points`` and a generous compression ratio
-for LAZ.
+times are not. Extra-bytes fields named ``nx ny nz`` are the normals. laspy
+believes the header's point count (it allocates the records up front), so
+the count is bounded first: by the bytes after the header for LAS, by
+``max_points`` and a generous compression ratio for LAZ.
+
+Written is LAS 1.4, point format 7 with colour and 6 without: colour as the
+format's 16-bit channels (8-bit colour scaled by 257, so white stays white),
+intensity and class in their own fields, normals and every other attribute
+as extra-bytes fields of their own type. Coordinates are integers in LAS, so
+the writer picks a decimal scale that keeps about nine significant digits of
+the cloud's extent.
 """
 
 from __future__ import annotations
 
+import math
 import struct
 from pathlib import Path
+from typing import BinaryIO
 
 import laspy
 import numpy as np
 
+from selfsample.io.atomic import atomic_write
 from selfsample.io.cloud import PointCloud, ScanError, check_finite
 
 LAS_SUFFIXES = (".las",)
@@ -55,6 +65,7 @@ def read_las(path: Path, max_points: int | None) -> PointCloud:
                 ]
             )
             attributes = _las_attributes(records)
+            normals = _las_normals(attributes)
     except ScanError:
         raise
     except OSError:
@@ -66,10 +77,12 @@ def read_las(path: Path, max_points: int | None) -> PointCloud:
             f"{path.name}: the file is truncated: its header declares {count} points, {points.shape[0]} could be read"
         )
     check_finite(path.name, points, lambda i: f"point {i}")
-    return PointCloud(points=points, attributes=attributes)
+    return PointCloud(points=points, normals=normals, attributes=attributes)
 
 
 _LAS_FIELDS = ("intensity", "classification", "red", "green", "blue")
+_NORMAL_FIELDS = ("nx", "ny", "nz")
+_COLOUR = ("red", "green", "blue")
 
 
 def _las_attributes(records: laspy.ScaleAwarePointRecord) -> dict[str, np.ndarray]:
@@ -82,6 +95,14 @@ def _las_attributes(records: laspy.ScaleAwarePointRecord) -> dict[str, np.ndarra
         if values.ndim == 1 and values.size and values.any():
             attributes[name] = values.copy()
     return attributes
+
+
+def _las_normals(attributes: dict[str, np.ndarray]) -> np.ndarray | None:
+    """Normals from ``nx ny nz`` extra-bytes fields (taken out of the attributes), where all three are there."""
+    if not all(name in attributes for name in _NORMAL_FIELDS):
+        return None
+    normals = np.column_stack([attributes.pop(name).astype(np.float64) for name in _NORMAL_FIELDS])
+    return normals if np.isfinite(normals).all() else None
 
 
 def _check_record_counts(path: Path, head: bytes) -> None:
@@ -150,3 +171,79 @@ def _check_chunk_table(path: Path, header: laspy.LasHeader, count: int, size: in
 def _reason(path: Path, exc: Exception) -> str:
     text = str(exc).replace(str(path), path.name).strip() or type(exc).__name__
     return text[:200]
+
+
+# --------------------------------------------------------------------------- writing
+
+
+def write_las(
+    path: Path, points: np.ndarray, normals: np.ndarray | None, extra: dict[str, np.ndarray], compress: bool
+) -> None:
+    """Write checked arrays atomically as LAS 1.4 (LAZ when ``compress``)."""
+    las = _las_data(path.name, points, normals, extra)
+    atomic_write(path, lambda handle: _write(las, handle, compress))
+
+
+def _write(las: laspy.LasData, handle: BinaryIO, compress: bool) -> None:
+    backend = laspy.LazBackend.Lazrs if compress else None
+    las.write(handle, do_compress=compress, laz_backend=backend)
+
+
+def _las_data(name: str, points: np.ndarray, normals: np.ndarray | None, extra: dict[str, np.ndarray]) -> laspy.LasData:
+    colour = all(c in extra for c in _COLOUR)
+    header = laspy.LasHeader(point_format=7 if colour else 6, version="1.4")
+    header.offsets, header.scales = _quantisation(points)
+    columns = dict(extra)
+    if normals is not None:
+        columns.update({c: normals[:, i].astype(np.float32) for i, c in enumerate(_NORMAL_FIELDS)})
+    standard = {"intensity", "classification", *(_COLOUR if colour else ())}
+    others = {key: _plain(v) for key, v in columns.items() if key not in standard}
+    for key, values in others.items():
+        header.add_extra_dim(laspy.ExtraBytesParams(name=key, type=_extra_type(name, key, values)))
+    las = laspy.LasData(header)
+    las.x, las.y, las.z = points[:, 0], points[:, 1], points[:, 2]
+    if "intensity" in columns:
+        las.intensity = _fit(columns["intensity"], np.uint16)
+    if "classification" in columns:
+        las.classification = _fit(columns["classification"], np.uint8)
+    if colour:
+        for c in _COLOUR:
+            las[c] = _colour16(columns[c])
+    for key, values in others.items():
+        las[key] = values
+    return las
+
+
+def _quantisation(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Offsets at the cloud's floor and a power-of-ten scale: int32 steps over ~nine digits of its extent."""
+    low = np.floor(points.min(axis=0)) if len(points) else np.zeros(3)
+    extent = float(np.max(points.max(axis=0) - low)) if len(points) else 1.0
+    scale = 10.0 ** math.ceil(math.log10(max(extent, 1e-300) / 2e9))
+    return low, np.full(3, scale)
+
+
+def _extra_type(name: str, key: str, values: np.ndarray) -> np.dtype:
+    """The numpy type of an extra-bytes field: LAS holds 1- to 8-byte ints and floats, one value a point."""
+    if not key.isidentifier() or key in ("x", "y", "z"):
+        raise ScanError(f"cannot write {name}: {key!r} is not a usable LAS field name")
+    if values.dtype.kind in "iuf" and values.ndim == 1:
+        return values.dtype
+    raise ScanError(f"cannot write {name}: field {key!r} has unsupported type {values.dtype}")
+
+
+def _plain(values: np.ndarray) -> np.ndarray:
+    values = np.asarray(values)
+    return values.astype(np.uint8) if values.dtype == np.bool_ else values
+
+
+def _fit(values: np.ndarray, dtype: type[np.integer]) -> np.ndarray:
+    info = np.iinfo(dtype)
+    return np.clip(np.rint(np.asarray(values, np.float64)), info.min, info.max).astype(dtype)
+
+
+def _colour16(values: np.ndarray) -> np.ndarray:
+    """LAS colour channels are 16-bit: 8-bit colour is spread over them (255 -> 65535)."""
+    values = np.asarray(values)
+    if values.dtype == np.uint8:
+        return values.astype(np.uint16) * np.uint16(257)
+    return _fit(values, np.uint16)

@@ -3,8 +3,8 @@
 A scan is read as ``fmt`` when given, else as its content says
 (:func:`detect_format`: the magic bytes of PLY, LAS/LAZ and E57, an OFF
 header, OBJ ``v`` lines), else as its extension says, else as XYZ text. It
-is written as its extension (or ``fmt``) says: PLY or XYZ only, the other
-formats are read-only. The format's own module reads or writes it, and this
+is written as its extension (or ``fmt``) says: PLY, XYZ, LAS, LAZ or E57
+(OBJ and OFF are read-only), each with the attributes it can hold. The format's own module reads or writes it, and this
 one holds both directions to the same rules (a readable regular file in,
 finite (N, 3) arrays out), so the callers never need to know which format
 they hold.
@@ -19,8 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from selfsample.io.cloud import MIN_POINTS, PointCloud, ScanError, as_xyz_array, check_points
-from selfsample.io.e57 import E57_MAGIC, E57_SUFFIXES, read_e57
-from selfsample.io.las import LAS_MAGIC, LAS_SUFFIXES, LAZ_SUFFIXES, is_compressed, read_las
+from selfsample.io.e57 import E57_ATTRIBUTES, E57_MAGIC, E57_SUFFIXES, read_e57, write_e57
+from selfsample.io.las import LAS_MAGIC, LAS_SUFFIXES, LAZ_SUFFIXES, is_compressed, read_las, write_las
 from selfsample.io.meshfile import OBJ_SUFFIXES, OFF_SUFFIXES, is_obj_vertex, is_off_header, read_obj, read_off
 from selfsample.io.ply import PLY_SUFFIXES, read_ply, write_ply
 from selfsample.io.xyz import XYZ_SUFFIXES, read_xyz, write_xyz
@@ -36,7 +36,7 @@ _READERS: dict[str, Callable[[Path, int | None], PointCloud]] = {
 }
 FORMATS = tuple(_READERS)
 """The formats a scan is read in; written are :data:`OUTPUT_FORMATS` only."""
-OUTPUT_FORMATS = ("ply", "xyz")
+OUTPUT_FORMATS = ("ply", "xyz", "las", "laz", "e57")
 
 _SUFFIXES: dict[str, tuple[str, ...]] = {
     "ply": PLY_SUFFIXES,
@@ -131,10 +131,11 @@ def detect_format(path: str | os.PathLike[str], fmt: str | None = None, *, name:
 
 
 def output_format(path: str | os.PathLike[str], fmt: str | None = None) -> str:
-    """The format a scan is written in, 'ply' or 'xyz', from ``fmt`` or the name; else a ScanError."""
+    """The format a scan is written in, one of :data:`OUTPUT_FORMATS`, from ``fmt`` or the name; else a ScanError."""
     kind = scan_format(path, fmt)
     if kind not in OUTPUT_FORMATS:
-        raise ScanError(f"cannot write {Path(path).name}: {kind} is read-only here; write a .ply or .xyz")
+        allowed = ", ".join(f".{k}" for k in OUTPUT_FORMATS)
+        raise ScanError(f"cannot write {Path(path).name}: {kind} is read-only here; write one of {allowed}")
     return kind
 
 
@@ -152,11 +153,15 @@ def write_scan(
     ascii: bool = False,
     extra: dict[str, np.ndarray] | None = None,
 ) -> Path:
-    """Write points (and normals, and extra per-vertex PLY properties) atomically.
+    """Write points (and normals, and per-point attributes) atomically.
 
     PLY is binary little endian unless ``ascii``; coordinates are written as
-    doubles so the output keeps the input's units and precision exactly.
-    XYZ holds x y z (and nx ny nz when normals are given) only.
+    doubles so the output keeps the input's units and precision exactly, and
+    every attribute is a vertex property. LAS/LAZ hold them all too
+    (:mod:`selfsample.io.las`), E57 only colour and intensity. XYZ holds
+    x y z (and nx ny nz when normals are given) only: attributes for it are
+    refused, so none is dropped unsaid (:func:`attributes_for` picks what a
+    format holds).
     """
     path = Path(path)
     kind = output_format(path, fmt)
@@ -165,10 +170,29 @@ def write_scan(
         normals = as_xyz_array("normals", normals)
         if normals.shape[0] != points.shape[0]:
             raise ScanError(f"cannot write {path.name}: {normals.shape[0]} normals for {points.shape[0]} points")
+    for key, values in (extra or {}).items():
+        if np.shape(values) != (points.shape[0],):
+            raise ScanError(
+                f"cannot write {path.name}: property {key!r} has shape {np.shape(values)}, "
+                f"expected ({points.shape[0]},)"
+            )
     if kind == "xyz" and extra:
         raise ScanError(f"cannot write {path.name}: XYZ text holds no extra properties; write a .ply")
     if kind == "ply":
         write_ply(path, points, normals, extra or {}, ascii)
+    elif kind in ("las", "laz"):
+        write_las(path, points, normals, extra or {}, compress=kind == "laz")
+    elif kind == "e57":
+        write_e57(path, points, extra or {})
     else:
         write_xyz(path, points, normals)
     return path
+
+
+def attributes_for(kind: str, attributes: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The attributes a format holds: all in PLY and LAS/LAZ, colour and intensity in E57, none in XYZ."""
+    if kind in ("ply", "las", "laz"):
+        return dict(attributes)
+    if kind == "e57":
+        return {k: v for k, v in attributes.items() if k in E57_ATTRIBUTES}
+    return {}

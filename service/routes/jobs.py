@@ -12,7 +12,6 @@ from __future__ import annotations
 import re
 from enum import Enum
 from pathlib import Path
-from typing import Literal
 
 from fastapi import APIRouter, Depends, Header, HTTPException, Query, Request, Response
 from sse_starlette.sse import EventSourceResponse
@@ -22,6 +21,7 @@ from service.auth import CallerDep, require_api_key
 from service.context import Services, ServicesDep
 from service.downloads import DOWNLOAD_RESPONSES, file_download
 from service.events import job_events
+from service.result_formats import ResultFormat, extension, result_file
 from service.schemas import (
     AUTH,
     CREATE_RESPONSES,
@@ -36,7 +36,7 @@ from service.schemas import (
 from service.tenancy import job_access, list_owner, no_such_job
 from service.uploads import CheckedUpload, UploadRejected, check_upload, receive_upload
 from worker import lifecycle, submission
-from worker.keys import CURVE, LABELS, PREVIEW_INPUT, PREVIEW_RESULT, job_key, result_name
+from worker.keys import CURVE, LABELS, PREVIEW_INPUT, PREVIEW_RESULT, job_key
 from worker.lifecycle import LifecycleRefused
 from worker.records import JobRecord, JobState
 from worker.submission import IdempotencyConflict, IdempotencyPending, QueueFull, SubmissionRefused, Submitted
@@ -233,16 +233,29 @@ ARTIFACT_FILES = {  # the stored file, its media type, the download's name (afte
         **ERRORS,
         **DOWNLOAD_RESPONSES,
         200: {"content": {"application/octet-stream": {}}, "description": "the cloud"},
+        410: {"description": "the job's files are gone from storage"},
+        503: {"description": "no room in storage to keep a converted format"},
     },
 )
 def download_result(
-    request: Request, job_id: str, svc: ServicesDep, format: Literal["ply", "xyz"] = Query("ply")
+    request: Request,
+    job_id: str,
+    svc: ServicesDep,
+    format: ResultFormat = Query(
+        "ply",
+        description="ply (binary), ply-ascii, xyz (text: x y z nx ny nz), las, laz or e57; "
+        "each holds the attributes it can (see docs/api.md)",
+    ),
 ) -> Response:
-    """The consolidated cloud (PLY binary with oriented normals, or XYZ text); 409 until it succeeded.
-    ``ETag`` is its SHA-256; ``Range`` and ``If-None-Match`` are honoured (see service/downloads.py)."""
+    """The consolidated cloud with oriented normals and the scan's attributes; 409 until it succeeded.
+    ``ETag`` is its SHA-256; ``Range`` and ``If-None-Match`` are honoured (see service/downloads.py)
+    in every format. The first request for a format other than ply and xyz converts the result
+    and keeps the file, so that one takes longer."""
     record = _finished(_get(svc, job_id))
-    return _stream(
-        request, svc, record, result_name(format), "application/octet-stream", f"{_stem(record)}-consolidated.{format}"
+    key, sha256 = result_file(svc.storage, record, format, lambda: svc.records.exists(job_id))
+    download = f"{_stem(record)}-consolidated.{extension(format)}"
+    return file_download(
+        request, svc.storage, key, sha256=sha256, media_type="application/octet-stream", filename=download
     )
 
 

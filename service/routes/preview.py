@@ -22,12 +22,11 @@ scan, unlabelled); once the job succeeded it comes from the worker's
 labelled ``preview_input.ply``. Finished previews are cached in the job's
 storage folder, so they go when the job is deleted, even one whose preview was
 being built while the DELETE ran: the cache is written only while the record
-exists, and checked again after the write (see :func:`write_cache`).
+exists, and checked again after the write (:func:`service.job_cache.write_cache`).
 """
 
 from __future__ import annotations
 
-import logging
 import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -42,14 +41,13 @@ from scipy.spatial import cKDTree
 from selfsample.io import ScanError, read_scan
 from service.auth import require_api_key
 from service.context import ServicesDep
+from service.job_cache import write_cache
 from service.schemas import AUTH
 from service.tenancy import job_access, no_such_job
-from worker.keys import LABELS, PREVIEW_INPUT, PREVIEW_POINTS, PREVIEW_RESULT, job_key, job_prefix
+from worker.keys import LABELS, PREVIEW_INPUT, PREVIEW_POINTS, PREVIEW_RESULT, job_key
 from worker.preview import subsample
 from worker.records import JobRecord, JobState
-from worker.storage import Storage, StorageError
-
-log = logging.getLogger(__name__)
+from worker.storage import Storage
 
 MAX_PREVIEW_POINTS = PREVIEW_POINTS
 """The most points one preview holds, whatever the client asks for."""
@@ -185,25 +183,6 @@ def build_preview(
         meta = "\n".join(f"{k}={v}" for k, v in headers.items()).encode()
         write_cache(storage, record.id, {cache: body, meta_key: meta}, job_exists)
     return body, headers
-
-
-def write_cache(storage: Storage, job_id: str, files: dict[str, bytes], job_exists: Callable[[], bool]) -> None:
-    """Cache a preview in the job's folder, never leaving it behind a DELETE.
-
-    DELETE removes the record first and the files after it. So: write only while the record
-    exists, and look again once written; if the record went meanwhile, remove the job's folder
-    here. Either DELETE's removal comes after the write (and takes the cache) or this second
-    look comes after the record's removal (and does). The cache is an optimisation: a write
-    that fails (a full storage) leaves the preview uncached and the answer unchanged."""
-    if not job_exists():
-        return
-    try:
-        for key, data in files.items():
-            storage.put_bytes(key, data)
-    except (OSError, StorageError) as exc:
-        log.warning("job %s: preview not cached (%s)", job_id, exc)
-    if not job_exists():
-        storage.delete_prefix(job_prefix(job_id))
 
 
 @router.get(

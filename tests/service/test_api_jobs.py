@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import io
 import json
 
@@ -12,7 +13,7 @@ import pytest
 from harness.api import wait_for_state
 from harness.jobs import TINY_JOB
 from harness.shapes import cube_points, write_cube
-from selfsample.io import write_scan
+from selfsample.io import read_scan, write_scan
 
 pytestmark = pytest.mark.slow
 
@@ -174,3 +175,52 @@ def _sse(lines):
         else:
             name, _, value = line.partition(":")
             event[name] = value[1:] if value.startswith(" ") else value
+
+
+@pytest.mark.parametrize("fmt", ["ply-ascii", "las", "laz", "e57"])
+def test_every_result_format_downloads_with_the_scans_colours_an_etag_and_ranges(api, finished_ply_job, tmp_path, fmt):
+    job, _ = finished_ply_job
+    url = f"/v1/jobs/{job['id']}/result"
+    with api.client() as c:
+        binary = read_scan(_saved(tmp_path / "binary.ply", c.get(url).content))
+        r = c.get(url, params={"format": fmt})
+        again = c.get(url, params={"format": fmt})  # from the kept conversion: the same bytes
+        part = c.get(url, params={"format": fmt}, headers={"Range": "bytes=10-19"})
+        cached = c.get(url, params={"format": fmt}, headers={"If-None-Match": r.headers["etag"]})
+    ext = "ply" if fmt == "ply-ascii" else fmt
+    assert r.status_code == 200 and f'cube-consolidated.{ext}"' in r.headers["content-disposition"]
+    assert r.headers["etag"] == f'"{hashlib.sha256(r.content).hexdigest()}"' == again.headers["etag"]
+    assert again.content == r.content and part.status_code == 206 and part.content == r.content[10:20]
+    assert cached.status_code == 304
+    got = read_scan(_saved(tmp_path / f"result.{ext}", r.content))
+    assert len(got) == 3000 and np.abs(got.points - binary.points).max() < 1e-6
+    if fmt == "ply-ascii":
+        assert r.content.startswith(b"ply\nformat ascii 1.0")
+    white = 65535 if fmt in ("las", "laz") else 255  # LAS colour is 16-bit
+    red_half = got.points[:, 0] > 0.2
+    assert (got.attributes["red"][red_half] == white).mean() > 0.95
+    assert (got.attributes["blue"][got.points[:, 0] < -0.2] == white).mean() > 0.95
+
+
+def test_an_unknown_result_format_is_refused_with_the_choices(api, finished_ply_job):
+    job, _ = finished_ply_job
+    with api.client() as c:
+        r = c.get(f"/v1/jobs/{job['id']}/result", params={"format": "dwg"})
+    assert r.status_code == 422 and "ply-ascii" in r.text and "e57" in r.text
+
+
+def test_converted_results_are_kept_in_the_jobs_folder_and_go_with_its_delete(api, finished_ply_job):
+    """Last in the module: it deletes the job the tests above read."""
+    job, _ = finished_ply_job
+    folder = api.storage_root / "jobs" / job["id"]
+    with api.client() as c:
+        c.get(f"/v1/jobs/{job['id']}/result", params={"format": "laz"})
+        kept = sorted(p.name for p in (folder / "formats").iterdir())
+        assert "result-laz.sha256" in kept and any(name.endswith(".laz") for name in kept)
+        assert c.delete(f"/v1/jobs/{job['id']}").status_code == 204
+    assert not folder.exists()
+
+
+def _saved(path, content: bytes):
+    path.write_bytes(content)
+    return path

@@ -47,6 +47,9 @@ export function renderJobPage(root, { id, navigate, showError }) {
   const btnDelete = el("button", { class: "danger", id: "delete-job" }, "Delete");
   const btnPly = el("button", { id: "download-ply", hidden: true }, "Download PLY");
   const btnXyz = el("button", { id: "download-xyz", hidden: true }, "Download XYZ");
+  const btnLas = el("button", { id: "download-las", hidden: true, title: "LAS 1.4, colour and fields kept" }, "LAS");
+  const btnLaz = el("button", { id: "download-laz", hidden: true, title: "compressed LAS" }, "LAZ");
+  const btnE57 = el("button", { id: "download-e57", hidden: true, title: "E57: colour and intensity" }, "E57");
   const errorBox = el("div", { class: "job-error", id: "job-error", role: "alert", hidden: true });
   const barSlot = el("div", { class: "bar-slot" });
   const stats = el("div", { class: "stats", id: "job-stats" });
@@ -80,6 +83,9 @@ export function renderJobPage(root, { id, navigate, showError }) {
         el("span", { class: "spacer" }),
         btnPly,
         btnXyz,
+        btnLas,
+        btnLaz,
+        btnE57,
         btnCancel,
         btnDelete,
       ),
@@ -123,7 +129,7 @@ export function renderJobPage(root, { id, navigate, showError }) {
     btnCancel.hidden = !active;
     btnCancel.disabled = !!job.cancel_requested;
     btnCancel.textContent = job.cancel_requested ? "Canceling…" : "Cancel";
-    btnPly.hidden = btnXyz.hidden = v.state !== "succeeded";
+    for (const btn of [btnPly, btnXyz, btnLas, btnLaz, btnE57]) btn.hidden = v.state !== "succeeded";
     errorBox.hidden = !(v.state === "failed" || (v.error && v.state !== "succeeded"));
     errorBox.textContent = v.state === "failed" ? `This job failed: ${v.error || "the worker gave no reason"}` : v.error || "";
     const stop = v.stopReason ? STOP_REASONS[v.stopReason] || v.stopReason : active ? "still running" : "–";
@@ -385,6 +391,9 @@ export function renderJobPage(root, { id, navigate, showError }) {
   for (const [btn, fmt] of [
     [btnPly, "ply"],
     [btnXyz, "xyz"],
+    [btnLas, "las"],
+    [btnLaz, "laz"],
+    [btnE57, "e57"],
   ]) {
     btn.addEventListener("click", async () => {
       btn.disabled = true;

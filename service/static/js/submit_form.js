@@ -9,7 +9,7 @@
 import { api, submitJob } from "./api.js";
 import { bytes, el } from "./format.js";
 
-const ACCEPT = ".ply,.xyz,.txt,.pts,.csv";
+const ACCEPT = ".ply,.xyz,.txt,.pts,.csv,.las,.laz,.e57,.obj,.off";
 
 function fieldInput(f) {
   const id = `param-${f.name}`;
@@ -68,7 +68,7 @@ export function renderSubmitForm(root, { navigate, showError }) {
   const drop = el(
     "label",
     { class: "dropzone", for: "file-input", id: "dropzone", tabindex: 0 },
-    el("strong", {}, "Drop a PLY or XYZ scan here"),
+    el("strong", {}, "Drop a scan here (PLY, XYZ, LAS/LAZ, E57, OBJ/OFF)"),
     el("span", { class: "muted" }, " or click to choose a file"),
     fileName,
   );
@@ -172,7 +172,7 @@ export function renderSubmitForm(root, { navigate, showError }) {
     if (busy) return;
     clearErrors();
     if (!file) {
-      fileError.textContent = "Choose a PLY or XYZ file first.";
+      fileError.textContent = "Choose a scan file first.";
       return;
     }
     busy = true;

@@ -67,8 +67,9 @@ def test_unknown_fmt_is_rejected(tmp_path):
 
 def test_read_only_formats_cannot_be_written(tmp_path):
     with pytest.raises(ScanError, match="read-only"):
-        write_scan(tmp_path / "out.las", cloud())
-    assert output_format("out.PLY") == "ply" and not (tmp_path / "out.las").exists()
+        write_scan(tmp_path / "out.obj", cloud())
+    assert output_format("out.PLY") == "ply" and output_format("out.LAZ") == "laz"
+    assert not (tmp_path / "out.obj").exists()
 
 
 def test_unreadable_file_is_a_scan_error(tmp_path):
