@@ -78,6 +78,7 @@ from collections.abc import Callable
 import numpy as np
 from scipy.spatial import cKDTree
 
+from .events import Share, chunk_starts, within
 from .fillets import Wedge, best_radius, misfit
 from .fillets import project as onto_fillet
 from .labels import estimate_normals
@@ -112,6 +113,8 @@ FILLET_POOL = 32
 NOISE_SAMPLES = 20_000
 #: Queries per chunk: (CHUNK, K, 3) float64 gathers stay near 5 MB.
 CHUNK = 2048
+#: Points per nearest-point query of the scan test.
+NEAREST_CHUNK = 65_536
 #: Chunks between two progress reports.
 PROGRESS_CHUNKS = 16
 
@@ -154,29 +157,32 @@ def project_to_creases(
 
 
 def scan_creases(
-    scan: np.ndarray, points: np.ndarray, k: int = K, normal_k: int = NORMAL_K
+    scan: np.ndarray, points: np.ndarray, k: int = K, normal_k: int = NORMAL_K, share: Share | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
     """(N,) bool: the scan's neighbourhood at each point's nearest scan point is
     two faces; and (N,) the radius of the fillet that joins them there (0: sharp)."""
     scan = np.asarray(scan, dtype=np.float64)
     k = min(k, len(scan))
     tree = cKDTree(scan)
-    nearest = tree.query(points, k=1, workers=-1)[1]
+    nearest = np.empty(len(points), dtype=np.int64)
+    for start in chunk_starts(len(points), NEAREST_CHUNK, within(share, 0, 0.05)):
+        nearest[start : start + NEAREST_CHUNK] = tree.query(points[start : start + NEAREST_CHUNK], k=1, workers=-1)[1]
     asked, back = np.unique(nearest, return_inverse=True)
-    normals = estimate_normals(scan, min(normal_k, len(scan)))
+    normals = estimate_normals(scan, min(normal_k, len(scan)), within(share, 0.05, 0.2))
     noise = noise_width(scan, normal_k)
     ok, curves = np.zeros(len(asked), dtype=bool), np.zeros((len(asked), len(FILLET_SHARES)))
     radius = np.zeros(len(asked))
-    for start in range(0, len(asked), CHUNK):
+    for start in chunk_starts(len(asked), CHUNK, within(share, 0.25, 0.95)):
         q, rows = asked[start : start + CHUNK], slice(start, start + CHUNK)
         dist, idx = tree.query(scan[q], k=k, workers=-1)
         radius[rows] = dist[:, -1]
         ok[rows], curves[rows] = _scan_test(scan[q], scan[idx], normals[idx], radius[rows], noise)
-    return ok[back], _pooled_fillet(scan[asked], ok, curves, radius, noise)[back]
+    pooled = _pooled_fillet(scan[asked], ok, curves, radius, noise, within(share, 0.95, 1))
+    return ok[back], pooled[back]
 
 
 def _pooled_fillet(
-    points: np.ndarray, ok: np.ndarray, curves: np.ndarray, radius: np.ndarray, noise: float
+    points: np.ndarray, ok: np.ndarray, curves: np.ndarray, radius: np.ndarray, noise: float, share: Share | None = None
 ) -> np.ndarray:
     """(Q,) fillet radii (0: sharp) of tested scan points, from their misfit curves
     (Q, S) over :data:`FILLET_SHARES` of their neighbourhood ``radius``, averaged
@@ -185,8 +191,11 @@ def _pooled_fillet(
     if not ok.any():
         return np.zeros(len(points))
     passed = np.flatnonzero(ok)
-    pool = passed[cKDTree(points[passed]).query(points, k=min(FILLET_POOL, len(passed)), workers=-1)[1]]
-    pooled = curves[pool.reshape(len(points), -1)].mean(axis=1)
+    tree, k = cKDTree(points[passed]), min(FILLET_POOL, len(passed))
+    pooled = np.empty_like(curves)
+    for start in chunk_starts(len(points), NEAREST_CHUNK, share):
+        pool = passed[tree.query(points[start : start + NEAREST_CHUNK], k=k, workers=-1)[1]]
+        pooled[start : start + NEAREST_CHUNK] = curves[pool.reshape(len(pool), -1)].mean(axis=1)
     fillet, evidence = best_radius(pooled, radius[:, None] * FILLET_SHARES[None], noise)
     return np.where(evidence > FILLET_EVIDENCE, fillet, 0.0)
 

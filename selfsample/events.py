@@ -8,7 +8,7 @@ into throttled Redis writes, the CLI into a tqdm bar.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass
 from enum import Enum
 from typing import Any
@@ -128,6 +128,27 @@ def step_event(step: Step, share: float, message: str | None = None, **fields: A
 
 def no_report(step: Step, share: float) -> None:
     """A StepReport that reports nowhere."""
+
+
+Share = Callable[[float], None]
+"""How far one piece of work inside a step is (0..1). The long loops over a
+cloud's points take one, so that no step goes quiet for longer than one
+chunk takes, whatever the cloud's size."""
+
+
+def within(share: Share | None, start: float, end: float) -> Share | None:
+    """``share`` for a part of the work that runs from ``start`` to ``end`` of it."""
+    if share is None:
+        return None
+    return lambda done: share(start + (end - start) * done)
+
+
+def chunk_starts(n: int, size: int, share: Share | None = None) -> Iterator[int]:
+    """``range(0, n, size)``, telling ``share`` how much is done after each chunk."""
+    for start in range(0, n, size):
+        yield start
+        if share is not None:
+            share(min(start + size, n) / n)
 
 
 class JobCanceled(Exception):

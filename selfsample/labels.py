@@ -26,12 +26,13 @@ prints the seconds at 100k and 1M points.
 from __future__ import annotations
 
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 
 import numpy as np
 from scipy.cluster.vq import kmeans2
 from scipy.spatial import cKDTree
 
+from .events import Share, chunk_starts, within
 from .params import Mode
 
 CHUNK = 32_768
@@ -49,8 +50,8 @@ def _check(points: np.ndarray, k: int) -> np.ndarray:
     return points
 
 
-def _chunks(n: int) -> range:
-    return range(0, n, CHUNK)
+def _chunks(n: int, share: Share | None = None) -> Iterator[int]:
+    return chunk_starts(n, CHUNK, share)
 
 
 def spatial_order(points: np.ndarray) -> np.ndarray:
@@ -62,7 +63,7 @@ def spatial_order(points: np.ndarray) -> np.ndarray:
     return cKDTree(points, balanced_tree=False, compact_nodes=False).indices
 
 
-def neighbours(points: np.ndarray, k: int) -> np.ndarray:
+def neighbours(points: np.ndarray, k: int, share: Share | None = None) -> np.ndarray:
     """(N, k) int32 indices of each point's k nearest points (itself first).
 
     Fastest when ``points`` are already in :func:`spatial_order`.
@@ -70,16 +71,16 @@ def neighbours(points: np.ndarray, k: int) -> np.ndarray:
     points = _check(points, k)
     tree = cKDTree(points, balanced_tree=False, compact_nodes=False)
     out = np.empty((points.shape[0], k), dtype=np.int32)
-    for start in _chunks(points.shape[0]):
+    for start in _chunks(points.shape[0], share):
         _, idx = tree.query(points[start : start + CHUNK], k=k, workers=-1)
         out[start : start + CHUNK] = idx.reshape(-1, k)
     return out
 
 
-def normals_from_neighbours(points: np.ndarray, idx: np.ndarray) -> np.ndarray:
+def normals_from_neighbours(points: np.ndarray, idx: np.ndarray, share: Share | None = None) -> np.ndarray:
     """(N, 3) unit PCA normals: the smallest-eigenvalue eigenvector of each neighbourhood."""
     normals = np.empty((points.shape[0], 3), dtype=np.float64)
-    for start in _chunks(points.shape[0]):
+    for start in _chunks(points.shape[0], share):
         nb = points[idx[start : start + CHUNK]]  # (c, k, 3)
         nb -= nb.mean(axis=1, keepdims=True)  # centred: no cancellation far from the origin
         cov = nb.transpose(0, 2, 1) @ nb  # batched matmul: ~5x faster than einsum here
@@ -88,10 +89,10 @@ def normals_from_neighbours(points: np.ndarray, idx: np.ndarray) -> np.ndarray:
     return normals
 
 
-def sharpness_from_neighbours(normals: np.ndarray, idx: np.ndarray) -> np.ndarray:
+def sharpness_from_neighbours(normals: np.ndarray, idx: np.ndarray, share: Share | None = None) -> np.ndarray:
     """(N,) sum of folded angles (radians, each in [0, pi/2]) to the neighbours' normals."""
     out = np.empty(normals.shape[0], dtype=np.float64)
-    for start in _chunks(normals.shape[0]):
+    for start in _chunks(normals.shape[0], share):
         own = normals[start : start + CHUNK, :, None]  # (c, 3, 1)
         cos = np.abs(normals[idx[start : start + CHUNK]] @ own)[:, :, 0]  # (c, k)
         out[start : start + CHUNK] = np.arccos(np.minimum(cos, 1.0)).sum(axis=1)
@@ -107,10 +108,13 @@ def _in_spatial_order(points: np.ndarray, compute: Callable[[np.ndarray], np.nda
     return result
 
 
-def estimate_normals(points: np.ndarray, k: int) -> np.ndarray:
+def estimate_normals(points: np.ndarray, k: int, share: Share | None = None) -> np.ndarray:
     """(N, 3) unoriented unit PCA normals over k nearest neighbours."""
     points = _check(points, k)
-    return _in_spatial_order(points, lambda p: normals_from_neighbours(p, neighbours(p, k)))
+    return _in_spatial_order(
+        points,
+        lambda p: normals_from_neighbours(p, neighbours(p, k, within(share, 0, 0.6)), within(share, 0.6, 1)),
+    )
 
 
 def orient_outward(points: np.ndarray, normals: np.ndarray, centre: np.ndarray | None = None) -> np.ndarray:
@@ -145,24 +149,25 @@ def sharpness(points: np.ndarray, k: int, normals: np.ndarray | None = None) -> 
     return result
 
 
-def _sharpness_sorted(points: np.ndarray, k: int) -> np.ndarray:
-    idx = neighbours(points, k)
-    return sharpness_from_neighbours(normals_from_neighbours(points, idx), idx)
+def _sharpness_sorted(points: np.ndarray, k: int, share: Share | None = None) -> np.ndarray:
+    idx = neighbours(points, k, within(share, 0, 0.5))
+    normals = normals_from_neighbours(points, idx, within(share, 0.5, 0.8))
+    return sharpness_from_neighbours(normals, idx, within(share, 0.8, 1))
 
 
-def _kth_distance(points: np.ndarray, k: int) -> np.ndarray:
+def _kth_distance(points: np.ndarray, k: int, share: Share | None = None) -> np.ndarray:
     tree = cKDTree(points, balanced_tree=False, compact_nodes=False)
     radius = np.empty(points.shape[0], dtype=np.float64)
-    for start in _chunks(points.shape[0]):
+    for start in _chunks(points.shape[0], share):
         dist, _ = tree.query(points[start : start + CHUNK], k=[k], workers=-1)
         radius[start : start + CHUNK] = dist[:, 0]
     return radius
 
 
-def density(points: np.ndarray, k: int) -> np.ndarray:
+def density(points: np.ndarray, k: int, share: Share | None = None) -> np.ndarray:
     """(N,) ``k / r_k^3``, r_k the distance to the k-th nearest point (itself counted)."""
     points = _check(points, k)
-    radius = _in_spatial_order(points, lambda p: _kth_distance(p, k))
+    radius = _in_spatial_order(points, lambda p: _kth_distance(p, k, share))
     # k coincident points would give r_k = 0: clamp far below any real spacing.
     floor = 1e-9 * float(np.ptp(points, axis=0).max() or 1.0)
     return k / np.maximum(radius, floor) ** 3
@@ -188,13 +193,13 @@ def _kmeans(data: np.ndarray, seed: int) -> tuple[np.ndarray, np.ndarray]:
         return kmeans2(data, DENSITY_CLUSTERS, minit="++", seed=np.random.default_rng(seed))
 
 
-def label_points(points: np.ndarray, mode: Mode | str, k: int, seed: int = 0) -> np.ndarray:
+def label_points(points: np.ndarray, mode: Mode | str, k: int, seed: int = 0, share: Share | None = None) -> np.ndarray:
     """(N,) bool: the positives the sampler over-represents in target subsets."""
     mode = Mode(mode)
     points = _check(points, k)
     if mode is Mode.sharp:
-        score = _in_spatial_order(points, lambda p: _sharpness_sorted(p, k))
+        score = _in_spatial_order(points, lambda p: _sharpness_sorted(p, k, share))
         return score > score.mean()
     if mode is Mode.sparse:
-        return sparse_labels(np.log(density(points, k)), seed)
+        return sparse_labels(np.log(density(points, k, share)), seed)
     return np.zeros(points.shape[0], dtype=bool)

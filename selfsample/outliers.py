@@ -34,6 +34,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from selfsample.events import Share, chunk_starts, within
+
 K = 16
 MAX_RATIO = 2.5
 GLOBAL_RATIO = 8.0
@@ -44,7 +46,7 @@ MAX_SHARE = 0.2
 CHUNK = 65_536
 
 
-def outlier_ratio(points: np.ndarray, k: int = K) -> np.ndarray:
+def outlier_ratio(points: np.ndarray, k: int = K, share: Share | None = None) -> np.ndarray:
     """(N,) the larger of each point's local ratio (its mean k-NN distance
     over the median of its neighbours') and its global ratio (over the
     cloud's median) scaled so that ``GLOBAL_RATIO`` maps to ``MAX_RATIO``."""
@@ -53,12 +55,12 @@ def outlier_ratio(points: np.ndarray, k: int = K) -> np.ndarray:
     n = len(points)
     mean_d = np.empty(n)
     idx = np.empty((n, k), dtype=np.int32)  # a scan's neighbour lists, at a quarter of a query's memory
-    for start in range(0, n, CHUNK):
+    for start in chunk_starts(n, CHUNK, within(share, 0, 0.9)):
         dist, nb = tree.query(points[start : start + CHUNK], k=k + 1, workers=-1)
         mean_d[start : start + CHUNK] = dist[:, 1:].mean(axis=1)
         idx[start : start + CHUNK] = nb[:, 1:]
     local = np.empty(n)
-    for start in range(0, n, CHUNK):
+    for start in chunk_starts(n, CHUNK, within(share, 0.9, 1)):
         local[start : start + CHUNK] = np.median(mean_d[idx[start : start + CHUNK]], axis=1)
     local = mean_d / np.maximum(local, 1e-12)
     overall = mean_d / max(float(np.median(mean_d)), 1e-12) * (MAX_RATIO / GLOBAL_RATIO)
@@ -75,17 +77,17 @@ def _kept(ratio: np.ndarray, n_min: int) -> np.ndarray:
     return keep
 
 
-def inlier_mask(points: np.ndarray, k: int = K) -> np.ndarray:
+def inlier_mask(points: np.ndarray, k: int = K, share: Share | None = None) -> np.ndarray:
     """(N,) bool, True for the points to keep (at least ``1 - MAX_SHARE`` of them)."""
     n = len(points)
     if n <= k + 1:
         return np.ones(n, dtype=bool)
-    return _kept(outlier_ratio(points, k), int(np.ceil((1.0 - MAX_SHARE) * n)))
+    return _kept(outlier_ratio(points, k, share), int(np.ceil((1.0 - MAX_SHARE) * n)))
 
 
-def drop_outliers(points: np.ndarray, n_min: int) -> np.ndarray:
+def drop_outliers(points: np.ndarray, n_min: int, share: Share | None = None) -> np.ndarray:
     """``points`` without their outliers, but never fewer than ``n_min`` of
     them: if too many fail the test, the least isolated of those fill up."""
     if len(points) <= K + 1:
         return points
-    return points[_kept(outlier_ratio(points), n_min)]
+    return points[_kept(outlier_ratio(points, share=share), n_min)]

@@ -18,7 +18,7 @@ from selfsample.creases import project_to_creases, scan_creases
 from selfsample.emphasis import OVERSAMPLE as EDGE_OVERSAMPLE
 from selfsample.emphasis import edge_weighted_subset
 from selfsample.evenness import even_subset
-from selfsample.events import Step, StepReport, no_report
+from selfsample.events import Share, Step, StepReport, no_report, within
 from selfsample.labels import estimate_normals, label_points
 from selfsample.orient import orient_normals
 from selfsample.outliers import drop_outliers
@@ -75,12 +75,13 @@ def synthesise_output(
             on_chunk=lambda done, total: report(Step.synthesis, done / total),
         )
         report(Step.post_filter, 0.0)
+        share = _post_share(report, 0.0, STRAYS_SHARE)
         if p.remove_outliers:
             # The same test as on the input: what G made of an outlier the
             # input test missed is as isolated in the output as it was there.
-            new = drop_outliers(new, n_even)
+            new = drop_outliers(new, n_even, within(share, 0, 0.4))
         if p.remove_strays:
-            new = keep_supported(new, prep.unit, n_even, rng)
+            new = keep_supported(new, prep.unit, n_even, rng, share=within(share, 0.4, 1))
         elif len(new) > n_even:
             new = new[rng.choice(len(new), size=n_even, replace=False)]
         if p.even_density:
@@ -100,8 +101,9 @@ def synthesise_output(
         normals = None
     report(Step.orientation, 0.0)
     if normals is None:
-        normals = estimate_normals(points, min(NORMAL_K, len(points) - 1))
-        report(Step.orientation, 0.5)
+        normals = estimate_normals(
+            points, min(NORMAL_K, len(points) - 1), lambda done: report(Step.orientation, 0.5 * done)
+        )
     reference = input_points if input_normals is not None else None
     normals = orient_normals(points, normals, reference, input_normals, seed=p.seed)
     report(Step.orientation, 1.0)
@@ -139,8 +141,9 @@ def post_filter_output(
     if r.post_filter == "bilateral":
         report(Step.post_filter, 1.0)
         return smooth, normals
-    edges = label_points(points, Mode.sharp, r.k)
-    report(Step.post_filter, _share(0.0, 1))
+    edges = label_points(
+        points, Mode.sharp, r.k, share=within(_post_share(report, _share(0.0, 1), _share(1.0, 1)), 0, 0.4)
+    )
     if r.post_filter == "bilateral_flat":
         report(Step.post_filter, 1.0)
         return np.where(edges[:, None], points, smooth), normals
@@ -150,7 +153,8 @@ def post_filter_output(
         # than two faces are smoothed like the flat ones; where it shows two faces
         # joined by a fillet, they go onto that fillet.
         asked = edges.copy()
-        edges[asked], fillet[asked] = scan_creases(scan, points[asked])
+        tested = _post_share(report, _share(0.0, 1), _share(1.0, 1))
+        edges[asked], fillet[asked] = scan_creases(scan, points[asked], share=within(tested, 0.4, 1))
     report(Step.post_filter, _share(0.0, 2))
     mixed = np.where(edges[:, None], points, smooth)
     # crease: the moved points' normals would be the blurred ones; re-estimated downstream.
@@ -161,8 +165,13 @@ def post_filter_output(
     return moved, None
 
 
-def _share(within: float, part: int) -> float:
-    """Share of the post-filter step done, ``within`` its ``part``-th part
+def _share(done: float, part: int) -> float:
+    """Share of the post-filter step done, ``done`` of its ``part``-th part
     (after the strays: bilateral filter, labels and crease test, projection)."""
     start = STRAYS_SHARE + sum(POST_PARTS[:part])
-    return start + within * POST_PARTS[part]
+    return start + done * POST_PARTS[part]
+
+
+def _post_share(report: StepReport, start: float, end: float) -> Share:
+    """The post-filter step's report for a part of it that runs from ``start`` to ``end``."""
+    return lambda done: report(Step.post_filter, start + (end - start) * done)

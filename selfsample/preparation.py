@@ -107,14 +107,18 @@ class Prepared:
 def inliers_and_labels(unit: np.ndarray, p: JobParams, report: StepReport = no_report) -> tuple[np.ndarray, np.ndarray]:
     """(n,) inlier mask of the unit-frame input, and the inliers' labels."""
     report(Step.outliers, 0.0)
-    inliers = inlier_mask(unit) if p.remove_outliers else np.ones(len(unit), dtype=bool)
+    if p.remove_outliers:
+        inliers = inlier_mask(unit, share=lambda done: report(Step.outliers, done))
+    else:
+        inliers = np.ones(len(unit), dtype=bool)
     report(Step.outliers, 1.0)
     report(Step.labels, 0.0)
     n = int(inliers.sum())
     if p.mode is Mode.denoise:
         labels = np.zeros(n, dtype=bool)
     else:
-        labels = label_points(unit[inliers], p.mode, ResolvedParams.of(p).k, p.seed)
+        k = ResolvedParams.of(p).k
+        labels = label_points(unit[inliers], p.mode, k, p.seed, share=lambda done: report(Step.labels, done))
     report(Step.labels, 1.0)
     return inliers, labels
 

@@ -38,6 +38,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from selfsample.events import Share, chunk_starts, within
+
 K = 8
 MAX_RATIO = 1.5
 #: Input points that describe the local surface around an output point.
@@ -50,25 +52,30 @@ FLOOR = 0.1
 CHUNK = 32_768
 
 
-def support_ratio(points: np.ndarray, reference: np.ndarray, k: int = K) -> np.ndarray:
+def support_ratio(points: np.ndarray, reference: np.ndarray, k: int = K, share: Share | None = None) -> np.ndarray:
     """(M,) distance of each point to its nearest reference point, in units
     of that reference point's k-th neighbour distance."""
     tree = cKDTree(reference)
     kth = [min(k + 1, len(reference))]
-    r_k = np.concatenate(
-        [tree.query(reference[s : s + CHUNK], k=kth, workers=-1)[0][:, 0] for s in range(0, len(reference), CHUNK)]
-    )
-    dist, nearest = tree.query(points, k=1, workers=-1)
-    return dist / np.maximum(r_k[nearest], 1e-12)
+    r_k = np.empty(len(reference))
+    for start in chunk_starts(len(reference), CHUNK, within(share, 0, 0.5)):
+        r_k[start : start + CHUNK] = tree.query(reference[start : start + CHUNK], k=kth, workers=-1)[0][:, 0]
+    ratio = np.empty(len(points))
+    for start in chunk_starts(len(points), CHUNK, within(share, 0.5, 1)):
+        dist, nearest = tree.query(points[start : start + CHUNK], k=1, workers=-1)
+        ratio[start : start + CHUNK] = dist / np.maximum(r_k[nearest], 1e-12)
+    return ratio
 
 
-def off_surface(points: np.ndarray, reference: np.ndarray, k: int = SURFACE_K) -> np.ndarray:
+def off_surface(
+    points: np.ndarray, reference: np.ndarray, k: int = SURFACE_K, share: Share | None = None
+) -> np.ndarray:
     """(M,) distance of each point to the plane of its k nearest reference
     points, in units of their own spread about that plane (see the module)."""
     k = min(k, len(reference))
     tree = cKDTree(reference)
     out = np.empty(len(points), dtype=np.float64)
-    for start in range(0, len(points), CHUNK):
+    for start in chunk_starts(len(points), CHUNK, share):
         y = np.asarray(points[start : start + CHUNK], dtype=np.float64)
         nb = reference[tree.query(y, k=k, workers=-1)[1]].astype(np.float64)
         centre = nb.mean(axis=1)
@@ -82,14 +89,20 @@ def off_surface(points: np.ndarray, reference: np.ndarray, k: int = SURFACE_K) -
 
 
 def keep_supported(
-    points: np.ndarray, reference: np.ndarray, n_keep: int, rng: np.random.Generator, max_ratio: float = MAX_RATIO
+    points: np.ndarray,
+    reference: np.ndarray,
+    n_keep: int,
+    rng: np.random.Generator,
+    max_ratio: float = MAX_RATIO,
+    share: Share | None = None,
 ) -> np.ndarray:
     """``n_keep`` of ``points`` (pass a few percent more than needed), strays
     first out; if too many are strays, the best supported of them fill up."""
-    ratio = support_ratio(points, reference)
+    ratio = support_ratio(points, reference, share=within(share, 0, 0.3))
     if SURFACE_SIGMAS is not None and len(reference) >= 3:
         # One ranking for both tests: a point failing either is a stray.
-        ratio = np.maximum(ratio / max_ratio, off_surface(points, reference) / SURFACE_SIGMAS) * max_ratio
+        off = off_surface(points, reference, share=within(share, 0.3, 1))
+        ratio = np.maximum(ratio / max_ratio, off / SURFACE_SIGMAS) * max_ratio
     good = np.flatnonzero(ratio <= max_ratio)
     if len(good) >= n_keep:
         return points[rng.choice(good, size=n_keep, replace=False)]

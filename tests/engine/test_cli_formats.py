@@ -7,7 +7,6 @@ import sys
 
 import laspy
 import numpy as np
-import plyfile
 
 from harness.scans import las_bytes
 from harness.shapes import cube_surface
@@ -22,17 +21,6 @@ def selfsample(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
     return subprocess.run(
         [sys.executable, "-m", "selfsample.cli", *args], capture_output=True, text=True, timeout=timeout
     )
-
-
-def test_consolidate_reads_a_las_scan_and_writes_ply(tmp_path):
-    scan = write_las(tmp_path / "in.las", cube_surface(1200, noise=0.01, seed=4))
-    out = tmp_path / "out.ply"
-    r = selfsample(
-        "consolidate", str(scan), "-o", str(out), "--max-iterations", "10", "--min-iterations", "0", "--points", "800"
-    )
-    assert r.returncode == 0, r.stderr
-    assert plyfile.PlyData.read(str(out))["vertex"].count == 800
-    assert "points in: 1200" in r.stderr
 
 
 def test_truncated_las_exits_non_zero_with_one_line_and_no_output(tmp_path):
@@ -55,6 +43,7 @@ def test_consolidate_writes_the_output_as_its_extension_says_with_the_scans_colo
         "consolidate", str(scan), "-o", str(out), "--max-iterations", "10", "--min-iterations", "0", "--points", "800"
     )
     assert r.returncode == 0, r.stderr
+    assert "points in: 1200" in r.stderr
     las = laspy.read(out)
     assert las.header.point_format.id == 7 and len(las.points) == 800 and "nx" in las.point_format.extra_dimension_names
     x, white = np.asarray(las.x), np.asarray(las.red) == 65535

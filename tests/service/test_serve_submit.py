@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 import httpx
+import laspy
 import numpy as np
 import plyfile
 import pytest
@@ -17,8 +18,9 @@ import pytest
 from harness import REPO
 from harness.ports import free_port
 from harness.settings import fast_settings, subprocess_env
-from harness.shapes import write_cube
+from harness.shapes import cube_points, write_cube
 from harness.waiting import wait_until
+from selfsample.io import write_scan
 
 pytestmark = pytest.mark.slow
 
@@ -101,6 +103,18 @@ def test_submit_writes_xyz_when_the_output_says_so(served, tmp_path):
     done = _submit(served, str(scan), "--api-key", "station-key", *JOB_OPTIONS, "-q", "-o", str(out))
     assert done.returncode == 0, done.stderr
     assert np.loadtxt(out).shape == (3000, 6)
+
+
+def test_a_coloured_e57_scan_comes_back_as_laz_with_its_colours(served, tmp_path):
+    points = cube_points(2000)
+    red = np.where(points[:, 0] > 0, 255, 0).astype(np.uint8)
+    scan = write_scan(tmp_path / "cube.e57", points, extra={"red": red, "green": red, "blue": red})
+    out = tmp_path / "cube.laz"
+    done = _submit(served, str(scan), "--api-key", "station-key", *JOB_OPTIONS, "-q", "-o", str(out))
+    assert done.returncode == 0, done.stderr
+    las = laspy.read(out)
+    x, white = np.asarray(las.x), np.asarray(las.red) == 65535  # LAS colour is 16-bit
+    assert len(las.points) == 3000 and white[x > 0.2].mean() > 0.95 and not white[x < -0.2].any()
 
 
 def test_submit_exits_non_zero_with_the_servers_reason(served, tmp_path):
