@@ -19,7 +19,8 @@ from __future__ import annotations
 
 import tempfile
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -28,20 +29,16 @@ from fastapi import HTTPException
 from selfsample.io import ScanError, attributes_for, read_scan, write_scan
 from service.job_cache import write_cache
 from worker.keys import RESULT_PLY, STORED_RESULTS, ResultFormat, job_key
-
-__all__ = ["MADE", "STORED", "ResultFormat", "extension", "result_file"]
 from worker.records import JobRecord
 from worker.storage import Storage, file_sha256
+
+__all__ = ["MADE", "STORED", "ResultFormat", "extension", "result_file"]
 
 
 @dataclass(frozen=True)
 class Kind:
-    writer: str  # selfsample.io's output format
+    ext: str  # selfsample.io's output format, and the file's extension
     ascii: bool = False
-
-    @property
-    def ext(self) -> str:
-        return self.writer
 
 
 STORED = STORED_RESULTS
@@ -57,14 +54,28 @@ def extension(fmt: str) -> str:
     return MADE[fmt].ext if fmt in MADE else fmt
 
 
-_locks: dict[tuple[str, str], threading.Lock] = {}
+_locks: dict[tuple[str, str], tuple[threading.Lock, int]] = {}  # a lock and how many hold or await it
 _locks_guard = threading.Lock()
 
 
-def _lock(job_id: str, fmt: str) -> threading.Lock:
-    """One conversion of a job's format at a time in this process; the others wait and reuse it."""
+@contextmanager
+def _one_at_a_time(job_id: str, fmt: str) -> Iterator[None]:
+    """One conversion of a job's format at a time in this process; the others wait and
+    then find it made. The lock goes once nobody holds or awaits it."""
+    key = (job_id, fmt)
     with _locks_guard:
-        return _locks.setdefault((job_id, fmt), threading.Lock())
+        lock, users = _locks.get(key, (threading.Lock(), 0))
+        _locks[key] = (lock, users + 1)
+    try:
+        with lock:
+            yield
+    finally:
+        with _locks_guard:
+            lock, users = _locks[key]
+            if users == 1:
+                del _locks[key]
+            else:
+                _locks[key] = (lock, users - 1)
 
 
 def result_file(
@@ -80,7 +91,7 @@ def result_file(
         return job_key(record.id, name), (files.get(name) or {}).get("sha256")
     kind = MADE[fmt]
     pointer = job_key(record.id, f"formats/result-{fmt}.sha256")
-    with _lock(record.id, fmt):
+    with _one_at_a_time(record.id, fmt):
         sha = _read_pointer(storage, pointer)
         if sha is None:
             sha = _convert(storage, record, kind, pointer, job_exists)
@@ -106,8 +117,8 @@ def _convert(storage: Storage, record: JobRecord, kind: Kind, pointer: str, job_
         try:
             cloud = read_scan(source, fmt="ply", min_points=1)
             made = Path(tmp) / f"result.{kind.ext}"
-            extra = attributes_for(kind.writer, cloud.attributes)
-            write_scan(made, cloud.points, cloud.normals, fmt=kind.writer, ascii=kind.ascii, extra=extra)
+            extra = attributes_for(kind.ext, cloud.attributes)
+            write_scan(made, cloud.points, cloud.normals, fmt=kind.ext, ascii=kind.ascii, extra=extra)
         except ScanError as exc:
             raise HTTPException(503, f"the result could not be written as {kind.ext.upper()}: {exc}") from None
         sha = file_sha256(made)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import plyfile
@@ -14,6 +15,7 @@ from harness.api import wait_for_state
 from harness.jobs import TINY_JOB
 from harness.shapes import cube_points, write_cube
 from selfsample.io import read_scan, write_scan
+from service import result_formats as service_result_formats
 
 pytestmark = pytest.mark.slow
 
@@ -175,6 +177,22 @@ def _sse(lines):
         else:
             name, _, value = line.partition(":")
             event[name] = value[1:] if value.startswith(" ") else value
+
+
+def test_concurrent_first_requests_for_a_format_convert_it_once(api, finished_ply_job):
+    """E57 files differ from write to write (libE57 puts fresh GUIDs in them), so two conversions
+    would leave two files and two ETags. Runs before the test below asks for E57."""
+    job, _ = finished_ply_job
+    with ThreadPoolExecutor(4) as pool:
+        answers = list(pool.map(lambda _: _get_result(api, job["id"], "e57"), range(4)))
+    assert {r.status_code for r in answers} == {200} and len({r.headers["etag"] for r in answers}) == 1
+    made = sorted((api.storage_root / "jobs" / job["id"] / "formats").glob("*.e57"))
+    assert len(made) == 1 and service_result_formats._locks == {}
+
+
+def _get_result(api, job_id: str, fmt: str):
+    with api.client() as c:
+        return c.get(f"/v1/jobs/{job_id}/result", params={"format": fmt})
 
 
 @pytest.mark.parametrize("fmt", ["ply-ascii", "las", "laz", "e57"])
