@@ -32,7 +32,7 @@ from worker.keys import RESULT_PLY, STORED_RESULTS, ResultFormat, job_key
 from worker.records import JobRecord
 from worker.storage import Storage, file_sha256
 
-__all__ = ["MADE", "STORED", "ResultFormat", "extension", "result_file"]
+__all__ = ["MADE", "ResultFormat", "extension", "result_file"]
 
 
 @dataclass(frozen=True)
@@ -41,7 +41,6 @@ class Kind:
     ascii: bool = False
 
 
-STORED = STORED_RESULTS
 MADE: dict[str, Kind] = {
     "ply-ascii": Kind("ply", ascii=True),
     "las": Kind("las"),
@@ -86,8 +85,8 @@ def result_file(
     HTTPException 410 when the stored PLY is gone, 503 when there is no room to keep
     the conversion."""
     files = (record.result or {}).get("files", {})
-    if fmt in STORED:
-        name = STORED[fmt]
+    if fmt in STORED_RESULTS:
+        name = STORED_RESULTS[fmt]
         return job_key(record.id, name), (files.get(name) or {}).get("sha256")
     kind = MADE[fmt]
     pointer = job_key(record.id, f"formats/result-{fmt}.sha256")
