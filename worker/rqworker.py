@@ -22,6 +22,15 @@ Why a subclass rather than RQ's defaults:
   The abandoned job is retried (it was enqueued with ``Retry``) and the next
   worker resumes it from its checkpoint.
 
+* **A worker killed while cleaning up holds nobody back.** RQ locks a queue's
+  registry clean-up for 899 s and its started-job registry's for 300 s,
+  released when the clean-up ends. A worker killed in between (kill -9, a
+  lost machine) leaves them standing, and no worker would re-queue an
+  abandoned job for up to 15 minutes. Each worker cuts those locks down to
+  one maintenance interval before it cleans up (RQ makes the same
+  assumption, that a clean-up ends within an interval, for its group
+  registries' lock).
+
 * **No orphaned job process under ``serve``.** A worker started by
   ``selfsample serve`` holds a lifeline to it and passes one on to each horse
   (:mod:`worker.lifeline`): a SIGKILLed ``serve`` takes its workers and
@@ -101,6 +110,15 @@ class Worker(SpawnWorker):
             return super().work(*args, **kwargs)
         finally:
             stop.set()
+
+    def clean_registries(self) -> None:
+        """RQ's registry clean-up, after cutting short the locks a killed worker may have left."""
+        limit = max(int(self.maintenance_interval), 1)
+        for queue in self.queues:
+            for key in (queue.registry_cleaning_key, queue.started_job_registry.cleanup_lock_key):
+                if self.connection.ttl(key) > limit:
+                    self.connection.expire(key, limit)
+        super().clean_registries()  # type: ignore[no-untyped-call]
 
     def run_maintenance_tasks(self) -> None:
         """RQ's registry clean-up, then (when it is this worker's turn) the retention sweep."""

@@ -72,13 +72,14 @@ def wait_done(stack, job_id: str, timeout: float):
     )
 
 
-def test_job_survives_kill_9_of_its_worker_and_resumes_from_checkpoint(stack, service_settings, workers, tmp_path):
+def test_job_survives_kill_9_of_its_worker_mid_clean_up_and_resumes_from_checkpoint(stack, service_settings, workers, tmp_path):
     first = workers.start()
     job_id = submit(stack, service_settings, tmp_path, RESUMABLE)
     wait_for_checkpoint(stack, job_id)
     assert first.horse_pids(), "the job should be running in a work horse"
     first.kill9()
     killed_at = time.monotonic()
+    _leave_cleanup_locks(service_settings)  # as a worker killed mid-clean-up would
 
     workers.start()
     _, records, storage = stack
@@ -104,6 +105,15 @@ def test_job_survives_kill_9_of_its_worker_and_resumes_from_checkpoint(stack, se
     assert "stopped sending heartbeats" in messages and "re-queued" in messages
     assert "resuming from the last stored checkpoint" in messages
     assert not storage.exists(job_key(job_id, CHECKPOINT))  # cleaned up after success
+
+
+def _leave_cleanup_locks(settings) -> None:
+    """The locks RQ holds while a worker cleans the queue's registries (899 s and 300 s)."""
+    from worker import queue as jobqueue
+
+    queue = jobqueue.get_queue(Redis.from_url(settings.redis_url), settings)
+    for key in (queue.registry_cleaning_key, queue.started_job_registry.cleanup_lock_key):
+        queue.connection.set(key, 1, ex=899)
 
 
 def test_killed_job_process_is_retried_at_once_by_its_live_worker(stack, service_settings, workers, tmp_path):
