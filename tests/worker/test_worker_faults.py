@@ -72,7 +72,9 @@ def wait_done(stack, job_id: str, timeout: float):
     )
 
 
-def test_job_survives_kill_9_of_its_worker_mid_clean_up_and_resumes_from_checkpoint(stack, service_settings, workers, tmp_path):
+def test_job_survives_kill_9_of_its_worker_mid_clean_up_and_resumes_from_checkpoint(
+    stack, service_settings, workers, tmp_path
+):
     first = workers.start()
     job_id = submit(stack, service_settings, tmp_path, RESUMABLE)
     wait_for_checkpoint(stack, job_id)
