@@ -78,6 +78,7 @@ from collections.abc import Callable
 import numpy as np
 from scipy.spatial import cKDTree
 
+from . import quadrics
 from .events import Share, chunk_starts, within
 from .fillets import Wedge, best_radius, misfit
 from .fillets import project as onto_fillet
@@ -263,7 +264,7 @@ def _scan_test(
     if QUADRIC_RATIO is not None:
         # Both fits carry the noise; what tells the models apart is the rest.
         two = np.maximum(_two_plane_rms(nb, *planes) ** 2 - noise**2, 0.0)
-        quadric = np.maximum(_quadric_rms(nb) ** 2 - noise**2, 1e-24)
+        quadric = np.maximum(quadrics.fit(nb).rms ** 2 - noise**2, 1e-24)
         ok &= np.sqrt(two / quadric) <= QUADRIC_RATIO
     return ok, misfit(nb, Wedge.of(*planes), radius[:, None] * FILLET_SHARES[None])
 
@@ -287,20 +288,6 @@ def _two_plane_rms(nb: np.ndarray, oa: np.ndarray, na: np.ndarray, ob: np.ndarra
     da = np.einsum("qki,qi->qk", nb - oa[:, None], na)
     db = np.einsum("qki,qi->qk", nb - ob[:, None], nb_)
     return np.sqrt(np.minimum(da**2, db**2).mean(axis=1))
-
-
-def _quadric_rms(nb: np.ndarray) -> np.ndarray:
-    """(Q,) RMS residual of each row's neighbours to the least-squares quadric
-    height field h = q(u, v) over their PCA plane (u, v, h the PCA frame)."""
-    centred = nb - nb.mean(axis=1, keepdims=True)
-    frame = np.linalg.eigh(centred.transpose(0, 2, 1) @ centred)[1]  # columns: h, v, u
-    local = centred @ frame
-    h, v, u = local[..., 0], local[..., 1], local[..., 2]
-    design = np.stack([u * u, u * v, v * v, u, v, np.ones_like(u)], axis=2)  # (Q, K, 6)
-    gram = design.transpose(0, 2, 1) @ design + 1e-12 * np.eye(6)
-    coef = np.linalg.solve(gram, (design.transpose(0, 2, 1) @ h[..., None]))
-    resid = h - (design @ coef)[..., 0]
-    return np.sqrt((resid**2).mean(axis=1))
 
 
 def _two_directions(normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

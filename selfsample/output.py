@@ -1,7 +1,8 @@
 """The output: synthesis from a trained G, then the post-processing steps.
 
     G --synthesise--> outliers, strays, off-surface points out --> (even density
-      or edge emphasis) --> (bilateral / crease post-filter) --> input frame --> normals
+      or edge emphasis) --> (bilateral / crease post-filter, points off the scan's
+      surface back onto it) --> input frame --> normals
 
 Each step after synthesis removes or moves what G got wrong in a way the
 input can show (isolated points, points with no input support, points off
@@ -14,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from selfsample.creases import project_to_creases, scan_creases
+from selfsample.creases import noise_width, project_to_creases, scan_creases
 from selfsample.emphasis import OVERSAMPLE as EDGE_OVERSAMPLE
 from selfsample.emphasis import edge_weighted_subset
 from selfsample.evenness import even_subset
@@ -25,6 +26,7 @@ from selfsample.outliers import drop_outliers
 from selfsample.params import JobParams, Mode, ResolvedParams
 from selfsample.postfilter import bilateral_filter
 from selfsample.preparation import Prepared
+from selfsample.quadrics import onto_scan
 from selfsample.strays import keep_supported
 from selfsample.synthesis import synthesise
 
@@ -32,10 +34,10 @@ NORMAL_K = 16
 STRAY_MARGIN = 0.03  # synthesise this much more, so outliers and strays can go
 EVEN_OVERSAMPLE = 5.0  # even_density synthesises this many times the points asked for
 # Shares of the post-filter step's progress: outliers and strays, then the
-# bilateral filter, the labels and crease test, the crease projection
-# (roughly their times on a 400k-point output).
+# bilateral filter, the labels and crease test, the pull-back onto the scan's
+# surface and the crease projection (roughly their times on a 400k-point output).
 STRAYS_SHARE = 0.15
-POST_PARTS = (0.55, 0.15, 0.15)
+POST_PARTS = (0.5, 0.15, 0.07, 0.13)
 
 
 def synthesise_output(
@@ -129,8 +131,11 @@ def post_filter_output(
     fitted around them (:mod:`selfsample.creases`), which puts back the
     edges G rounded; given the ``scan``, only where the scan shows a crease,
     and the sharp-labelled points elsewhere (fillets, bores, freeform faces)
-    are filtered like the flat ones. Normals come back where the filter computed them and
-    no point moved after it, else None."""
+    are filtered like the flat ones. Given the scan, every point the crease step
+    does not place is then held to the scan's own surface: one that the filter
+    left a few noise widths off it goes onto it (:func:`selfsample.quadrics.onto_scan`).
+    Normals come back where the filter computed them and no point moved after it,
+    else None."""
     r = ResolvedParams.of(p)
     if r.post_filter == "none" or len(points) == 0:
         report(Step.post_filter, 1.0)
@@ -157,17 +162,24 @@ def post_filter_output(
         edges[asked], fillet[asked] = scan_creases(scan, points[asked], share=within(tested, 0.4, 1))
     report(Step.post_filter, _share(0.0, 2))
     mixed = np.where(edges[:, None], points, smooth)
+    noise = 0.0 if scan is None else noise_width(scan)
+    if scan is not None:
+        pulled = _post_share(report, _share(0.0, 2), _share(1.0, 2))
+        mixed[~edges] = onto_scan(mixed[~edges], scan, noise, share=pulled)
     # crease: the moved points' normals would be the blurred ones; re-estimated downstream.
-    moved = project_to_creases(
-        mixed, edges, on_progress=lambda share: report(Step.post_filter, _share(share, 2)), fillet=fillet
-    )[0]
+    moved, placed = project_to_creases(
+        mixed, edges, on_progress=lambda share: report(Step.post_filter, _share(share, 3)), fillet=fillet
+    )
+    if scan is not None and (stuck := edges & ~placed).any():
+        # Crease points that no face fit could place are filtered like the rest.
+        moved[stuck] = onto_scan(smooth[stuck], scan, noise)
     report(Step.post_filter, 1.0)
     return moved, None
 
 
 def _share(done: float, part: int) -> float:
-    """Share of the post-filter step done, ``done`` of its ``part``-th part
-    (after the strays: bilateral filter, labels and crease test, projection)."""
+    """Share of the post-filter step done, ``done`` of its ``part``-th part (after the
+    strays: bilateral filter, labels and crease test, pull-back, projection)."""
     start = STRAYS_SHARE + sum(POST_PARTS[:part])
     return start + done * POST_PARTS[part]
 
