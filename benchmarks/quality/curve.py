@@ -101,6 +101,7 @@ def run_curve(
     prep_seconds = time.perf_counter() - t0
     trainer = make_trainer(prep)
     raw_prep = dataclasses.replace(prep, params=prep.params.model_copy(update={"post_filter": "none"}))
+    scan = prep.frame.from_unit(prep.unit)  # the post-filter's scan tests, in the frame ``raw`` comes in
     own = prep.params.post_filter, prep.params.post_filter_passes
     points: list[dict[str, Any]] = []
     final: dict[str, Any] = {}
@@ -112,12 +113,12 @@ def run_curve(
         final["synth_seconds"] = time.perf_counter() - t
         row: dict[str, Any] = {"t": elapsed, "iteration": tr.iteration, "series": {}}
         t_post = time.perf_counter()
-        final["points"] = post_filter_output(raw, prep.params)[0]  # the pipeline's own output, and its cost
+        final["points"] = post_filter_output(raw, prep.params, scan)[0]  # the pipeline's own output, and its cost
         final["synth_seconds"] += time.perf_counter() - t_post
         own_name = "none" if own[0] == "none" else f"{own[0]}{own[1]}"
         row["series"][own_name] = scores(case, truth, final["points"], input_iqr)
         for token in post_passes:
-            name, pts_of = _post_series(token, raw, prep.params)
+            name, pts_of = _post_series(token, raw, prep.params, scan)
             if name not in row["series"]:
                 row["series"][name] = scores(case, truth, pts_of(), input_iqr)
         row["series"]["default"] = row["series"][own_name]
@@ -147,10 +148,11 @@ def run_curve(
     return points, final["points"], info
 
 
-def _post_series(token: str, raw: np.ndarray, params) -> tuple[str, Any]:
+def _post_series(token: str, raw: np.ndarray, params, scan: np.ndarray) -> tuple[str, Any]:
     """A ``--post-passes`` token -> (series name, points maker): a count k is k
     bilateral passes over the whole cloud, a name is that ``post_filter``
-    with the job's pass count (to pair another filter with the variant's own)."""
+    with the job's pass count (to pair another filter with the variant's own),
+    given the ``scan`` as the pipeline gives it."""
     from typing import get_args
 
     from selfsample.params import PostFilter
@@ -163,7 +165,7 @@ def _post_series(token: str, raw: np.ndarray, params) -> tuple[str, Any]:
     if token not in get_args(PostFilter):
         raise SystemExit(f"--post-passes: {token!r} is neither a pass count nor one of {get_args(PostFilter)}")
     other = params.model_copy(update={"post_filter": token})
-    return f"{token}{other.post_filter_passes}", (lambda: post_filter_output(raw, other)[0])
+    return f"{token}{other.post_filter_passes}", (lambda: post_filter_output(raw, other, scan)[0])
 
 
 def record_row(
@@ -272,14 +274,17 @@ def main(argv: list[str] | None = None) -> int:
         for name in [c.strip() for c in args.cases.split(",") if c.strip()]:
             case = cases_mod.build_case(name, cases_mod.data_dir())
             truth = build_truth(case)
-            data["cases"][name] = {"kind": case.kind, "description": case.description}
-            log(f"case {name}: {case.description}")
+            data["cases"][case.name] = {
+                "kind": case.kind,
+                "description": case.description,
+            }  # canonical, as the baselines'
+            log(f"case {case.name}: {case.description}")
             base = baseline_scores(case, truth, data["baselines"])
             load = f"{os.getloadavg()[0]:.2f}"
             series, output, info = run_curve(
                 case, truth, dict(args.param), args.budget, marks, post, base["input"]["density_iqr"], args.device
             )
-            data["runs"].setdefault(args.variant, {})[name] = {
+            data["runs"].setdefault(args.variant, {})[case.name] = {
                 "overrides": {**dict(args.param), **engine_constants},
                 "budget": args.budget,
                 "points": series,
