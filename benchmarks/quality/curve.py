@@ -274,10 +274,8 @@ def main(argv: list[str] | None = None) -> int:
         for name in [c.strip() for c in args.cases.split(",") if c.strip()]:
             case = cases_mod.build_case(name, cases_mod.data_dir())
             truth = build_truth(case)
-            data["cases"][case.name] = {
-                "kind": case.kind,
-                "description": case.description,
-            }  # canonical, as the baselines'
+            # Keyed by the canonical name, as the baselines are.
+            data["cases"][case.name] = {"kind": case.kind, "description": case.description}
             log(f"case {case.name}: {case.description}")
             base = baseline_scores(case, truth, data["baselines"])
             load = f"{os.getloadavg()[0]:.2f}"
