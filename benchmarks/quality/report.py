@@ -16,7 +16,6 @@ from .methods import METHODS
 
 KIND_ORDER = ("sharp", "sparse", "denoise", "real")
 #: Hand-written: where the engine falls short, by how much, what was tried. Appended when present.
-CLOSING_NOTE = Path(__file__).resolve().parent / "closing-note.md"
 KIND_TITLES = {
     "sharp": "Sharp features (mode sharp)",
     "sparse": "Sparse regions (mode sparse)",
@@ -235,8 +234,6 @@ def markdown(results: dict[str, Any], figs: dict[str, list[Path]], fig_prefix: s
             "",
             curves.read_text().strip().replace("](figures/", f"]({fig_prefix}"),
         ]
-    if CLOSING_NOTE.is_file():
-        lines += ["", "## Closing note", "", CLOSING_NOTE.read_text().strip()]
     return "\n".join(lines) + "\n"
 
 
