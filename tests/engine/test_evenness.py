@@ -4,6 +4,7 @@ import numpy as np
 
 from selfsample.evenness import even_subset
 from selfsample.labels import density
+from tests.engine.figures import check
 
 
 def graded_sphere(n: int, ratio: float, seed: int = 0) -> np.ndarray:
@@ -20,26 +21,30 @@ def rel_iqr(points: np.ndarray) -> float:
     return (q75 - q25) / q50
 
 
-def test_the_kept_points_are_far_more_evenly_dense_than_a_random_subset():
-    cloud = graded_sphere(30000, 8.0)
-    rng = np.random.default_rng(1)
+def test_the_kept_points_are_far_more_evenly_dense_than_a_random_subset(seed_of):
+    cloud = graded_sphere(30000, 8.0, seed=seed_of(0))
+    rng = np.random.default_rng(seed_of(1))
     even = even_subset(cloud, 6000, rng)
     plain = cloud[rng.choice(len(cloud), 6000, replace=False)]
     assert even.shape == (6000, 3)
-    assert rel_iqr(even) < 0.6 * rel_iqr(plain)
-    # the sparse end keeps a far larger share of its points than the dense end
+    # suite 0.433; worst of 10 seeds x 1 and 2 threads 0.433
+    check("density IQR, even / random", rel_iqr(even) / rel_iqr(plain), "<", 0.6)
     kept = np.isin(cloud, even).all(axis=1)
-    assert kept[cloud[:, 0] < -0.8].mean() > 2 * kept[cloud[:, 0] > 0.8].mean()
+    # suite 3.67; worst of 10 seeds x 1 and 2 threads 3.49
+    check(
+        "kept share, sparse end / dense end", kept[cloud[:, 0] < -0.8].mean() / kept[cloud[:, 0] > 0.8].mean(), ">", 2
+    )
 
 
-def test_clumps_of_near_duplicates_count_once():
+def test_clumps_of_near_duplicates_count_once(seed_of):
     """What an oversampled synthesis looks like: every point repeated with jitter."""
-    rng = np.random.default_rng(2)
-    base = graded_sphere(4000, 6.0, seed=3)
+    rng = np.random.default_rng(seed_of(2))
+    base = graded_sphere(4000, 6.0, seed=seed_of(3))
     clumps = np.repeat(base, 5, axis=0) + rng.normal(0, 1e-4, (20000, 3))
     even = even_subset(clumps, 1500, rng)
     assert even.shape == (1500, 3)
-    assert rel_iqr(even) < 0.7 * rel_iqr(base[rng.choice(4000, 1500, replace=False)])
+    # suite 0.509; worst of 10 seeds x 1 and 2 threads 0.516
+    check("density IQR, even / random", rel_iqr(even) / rel_iqr(base[rng.choice(4000, 1500, replace=False)]), "<", 0.7)
 
 
 def test_asking_for_every_point_returns_the_cloud():

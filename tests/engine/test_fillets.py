@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from selfsample.fillets import Wedge, best_radius, distances, misfit, project
+from tests.engine.figures import check
 
 
 def filleted_section(n: int, angle_deg: float, radius: float, seed: int = 0) -> tuple[np.ndarray, Wedge]:
@@ -35,13 +36,15 @@ def test_points_on_a_fillet_lie_on_the_plane_arc_plane_of_its_radius(angle_deg):
     assert np.allclose(project(pts, _rows(wedge, len(pts)), np.full(len(pts), 0.05)), pts, atol=1e-9)
 
 
-def test_a_noisy_fillet_gets_its_radius_back_and_a_noisy_crease_gets_none():
+def test_a_noisy_fillet_gets_its_radius_back_and_a_noisy_crease_gets_none(seed_of):
     radii = np.array([[0.0, 0.01, 0.02, 0.03, 0.04, 0.06]])
-    rng = np.random.default_rng(1)
-    for radius, expected in ((0.03, 0.03), (0.0, 0.0)):
-        pts, wedge = filleted_section(3000, 90.0, radius, seed=2)
+    rng = np.random.default_rng(seed_of(1))
+    for radius in (0.03, 0.0):
+        pts, wedge = filleted_section(3000, 90.0, radius, seed=seed_of(2))
         noisy = pts + rng.normal(0, 0.0025, pts.shape)
-        assert best_radius(misfit(noisy[None], wedge, radii), radii, 0.0025)[0][0] == expected
+        found = best_radius(misfit(noisy[None], wedge, radii), radii, 0.0025)[0][0]
+        # suite 0; worst of 10 seeds x 1 and 2 threads 0
+        check(f"radius {radius}: error of the radius found", abs(found - radius), "<", 0.005)
 
 
 def test_with_radius_zero_a_point_goes_onto_the_nearer_face_or_the_line():

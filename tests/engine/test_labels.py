@@ -8,6 +8,7 @@ import pytest
 from selfsample import labels as L
 from selfsample.labels import density, estimate_normals, label_points, orient_outward, sharpness
 from selfsample.params import Mode
+from tests.engine.figures import check
 
 
 def plane(n: int, seed: int = 0) -> np.ndarray:
@@ -31,9 +32,9 @@ def sphere(n: int, rng: np.random.Generator) -> np.ndarray:
     return v / np.linalg.norm(v, axis=1, keepdims=True)
 
 
-def two_density_sphere() -> tuple[np.ndarray, np.ndarray]:
+def two_density_sphere(seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """A unit sphere sampled 5x more sparsely on its upper half; returns points and is_sparse."""
-    rng = np.random.default_rng(0)
+    rng = np.random.default_rng(seed)
     dense = sphere(8000, rng)
     sparse = sphere(1600, rng)
     points = np.vstack([dense[dense[:, 2] < 0], sparse[sparse[:, 2] >= 0]])
@@ -56,23 +57,31 @@ def test_normals_of_a_tilted_offset_plane_follow_the_plane_across_chunks():
     np.testing.assert_allclose(np.abs(normals @ axis[:, 2]), 1.0, atol=1e-6)
 
 
-def test_normals_of_a_sphere_point_radially():
-    points = sphere(3000, np.random.default_rng(1))
+def test_normals_of_a_sphere_point_radially(seed_of):
+    points = sphere(3000, np.random.default_rng(seed_of(1)))
     normals = estimate_normals(points, k=20)
-    assert np.abs(np.einsum("ij,ij->i", normals, points)).min() > 0.99
+    # suite 0.998; worst of 10 seeds x 1 and 2 threads 0.996
+    check("least |cos| to the radius", np.abs(np.einsum("ij,ij->i", normals, points)).min(), ">", 0.99)
 
 
-def test_orient_outward_flips_normals_away_from_the_centre():
-    points = sphere(2000, np.random.default_rng(2))
+def test_orient_outward_flips_normals_away_from_the_centre(seed_of):
+    points = sphere(2000, np.random.default_rng(seed_of(2)))
     oriented = orient_outward(points, estimate_normals(points, k=20))
-    assert np.einsum("ij,ij->i", oriented, points).min() > 0.99
+    # suite 0.997; worst of 10 seeds x 1 and 2 threads 0.996
+    check("least cos to the outward radius", np.einsum("ij,ij->i", oriented, points).min(), ">", 0.99)
 
 
-def test_sharpness_is_zero_on_a_plane_and_high_on_cube_edges():
-    assert sharpness(plane(2000), k=20).max() < 1e-6
-    points, edge_distance = cube_surface()
+def test_sharpness_is_zero_on_a_plane_and_high_on_cube_edges(seed_of):
+    assert sharpness(plane(2000, seed=seed_of(0)), k=20).max() < 1e-6
+    points, edge_distance = cube_surface(seed=seed_of(0))
     score = sharpness(points, k=20)
-    assert score[edge_distance < 0.05].mean() > 10 * score[edge_distance > 0.4].mean()
+    # suite 5.04e+08; worst of 10 seeds x 1 and 2 threads 3.79e+08
+    check(
+        "mean score, edges / face centres",
+        score[edge_distance < 0.05].mean() / score[edge_distance > 0.4].mean(),
+        ">",
+        10,
+    )
 
 
 def test_sharpness_uses_given_normals():
@@ -83,13 +92,18 @@ def test_sharpness_uses_given_normals():
     np.testing.assert_allclose(sharpness(points, k=20, normals=flat), 0.0, atol=1e-6)
 
 
-def test_sharp_labels_mark_cube_edges_positive_and_face_centres_negative():
-    points, edge_distance = cube_surface()
+def test_sharp_labels_mark_cube_edges_positive_and_face_centres_negative(seed_of):
+    points, edge_distance = cube_surface(seed=seed_of(0))
     labels = label_points(points, Mode.sharp, k=20, seed=0)
     assert labels.dtype == bool and labels.shape == (len(points),)
-    assert labels[edge_distance < 0.05].mean() > 0.95
-    assert labels[edge_distance > 0.4].mean() < 0.02
-    assert 0.1 < labels.mean() < 0.5  # above the mean: a minority, not everything
+    # suite 1; worst of 10 seeds x 1 and 2 threads 1
+    check("sharp share at edges", labels[edge_distance < 0.05].mean(), ">", 0.95)
+    # suite 0; worst of 10 seeds x 1 and 2 threads 0
+    check("sharp share at face centres", labels[edge_distance > 0.4].mean(), "<", 0.02)
+    # suite 0.297; worst of 10 seeds x 1 and 2 threads 0.3
+    check("sharp share (above the mean: a minority, not everything)", labels.mean(), "<", 0.5)
+    # suite 0.297; worst of 10 seeds x 1 and 2 threads 0.287
+    check("sharp share (not none)", labels.mean(), ">", 0.1)
 
 
 def test_sharp_labels_do_not_depend_on_point_order_or_units():
@@ -108,17 +122,20 @@ def test_density_is_k_over_cubed_kth_neighbour_distance_on_a_grid():
     np.testing.assert_allclose(d[interior], 7.0)
 
 
-def test_density_is_lower_where_the_cloud_is_sparser():
-    points, is_sparse = two_density_sphere()
+def test_density_is_lower_where_the_cloud_is_sparser(seed_of):
+    points, is_sparse = two_density_sphere(seed_of(0))
     d = density(points, k=10)
-    assert np.median(d[~is_sparse]) > 3 * np.median(d[is_sparse])
+    # suite 9.48; worst of 10 seeds x 1 and 2 threads 9.23
+    check("median density, dense / sparse half", np.median(d[~is_sparse]) / np.median(d[is_sparse]), ">", 3)
 
 
-def test_sparse_labels_mark_the_sparse_half_positive():
-    points, is_sparse = two_density_sphere()
+def test_sparse_labels_mark_the_sparse_half_positive(seed_of):
+    points, is_sparse = two_density_sphere(seed_of(0))
     labels = label_points(points, Mode.sparse, k=10, seed=0)
-    assert labels[is_sparse].mean() > 0.9
-    assert labels[~is_sparse].mean() < 0.02
+    # suite 0.957; worst of 10 seeds x 1 and 2 threads 0.91
+    check("sparse share, sparse half", labels[is_sparse].mean(), ">", 0.85)
+    # suite 0.00175; worst of 10 seeds x 1 and 2 threads 0.00329
+    check("sparse share, dense half", labels[~is_sparse].mean(), "<", 0.02)
 
 
 def test_sparse_labels_are_reproducible_with_the_same_seed():

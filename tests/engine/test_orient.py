@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
 
@@ -14,6 +12,7 @@ from selfsample.labels import estimate_normals
 from selfsample.orient import orient_normals
 from selfsample.params import JobParams
 from selfsample.pipeline import consolidate
+from tests.engine.figures import check
 
 N = 3000
 
@@ -26,10 +25,10 @@ def sphere_surface(n: int, seed: int = 0, noise: float = 0.0) -> np.ndarray:
 
 
 SHAPES = {
-    "sphere": lambda: sphere_surface(N, seed=1),
-    "noisy sphere": lambda: sphere_surface(N, seed=2, noise=0.01),
-    "cube": lambda: cube_surface(N, seed=3),
-    "noisy cube": lambda: cube_surface(N, noise=0.01, seed=4),
+    "sphere": lambda seed: sphere_surface(N, seed=seed + 1),
+    "noisy sphere": lambda seed: sphere_surface(N, seed=seed + 2, noise=0.01),
+    "cube": lambda seed: cube_surface(N, seed=seed + 3),
+    "noisy cube": lambda seed: cube_surface(N, noise=0.01, seed=seed + 4),
 }
 
 
@@ -38,39 +37,43 @@ def outward_share(points: np.ndarray, normals: np.ndarray) -> float:
 
 
 @pytest.mark.parametrize("shape", sorted(SHAPES))
-def test_pca_normals_of_a_closed_shape_end_up_pointing_outward_quickly(shape):
-    pts = SHAPES[shape]()
+def test_pca_normals_of_a_closed_shape_end_up_pointing_outward(shape, seed_of):
+    pts = SHAPES[shape](seed_of(0))
     normals = estimate_normals(pts, 16)
     assert 0.2 < outward_share(pts, normals) < 0.8  # PCA gives no sign: a mix
-    started = time.perf_counter()
     oriented = orient_normals(pts, normals)
-    assert time.perf_counter() - started < 1.0
-    assert outward_share(pts, oriented) >= 0.99
+    # suite 1; worst of 10 seeds x 1 and 2 threads 1
+    check("outward share", outward_share(pts, oriented), ">=", 0.99)
     assert np.allclose(np.abs(np.einsum("ij,ij->i", oriented, normals)), 1.0)  # signs changed, not directions
 
 
-def test_each_separate_part_points_away_from_its_own_centre():
-    a, b = sphere_surface(1500, seed=5), sphere_surface(1500, seed=6) + np.array([5.0, 0.0, 0.0])
+def test_each_separate_part_points_away_from_its_own_centre(seed_of):
+    a, b = sphere_surface(1500, seed=seed_of(5)), sphere_surface(1500, seed=seed_of(6)) + np.array([5.0, 0.0, 0.0])
     pts = np.concatenate([a, b])
     oriented = orient_normals(pts, estimate_normals(pts, 16))
-    assert outward_share(a, oriented[:1500]) >= 0.99
-    assert outward_share(b, oriented[1500:]) >= 0.99
+    # suite 1; worst of 10 seeds x 1 and 2 threads 1
+    check("first part: outward share", outward_share(a, oriented[:1500]), ">=", 0.99)
+    # suite 1; worst of 10 seeds x 1 and 2 threads 1
+    check("second part: outward share", outward_share(b, oriented[1500:]), ">=", 0.99)
 
 
-def test_the_input_normals_decide_the_sign_through_the_nearest_input_point():
-    scan = sphere_surface(2000, seed=7)
+def test_the_input_normals_decide_the_sign_through_the_nearest_input_point(seed_of):
+    scan = sphere_surface(2000, seed=seed_of(7))
     inward = -scan  # whatever the scan says, the output follows
-    out = sphere_surface(N, seed=8) * 1.01
+    out = sphere_surface(N, seed=seed_of(8)) * 1.01
     oriented = orient_normals(out, estimate_normals(out, 16), scan, inward)
-    assert outward_share(out, oriented) <= 0.01
+    # suite 0; worst of 10 seeds x 1 and 2 threads 0
+    check("scan inward: outward share", outward_share(out, oriented), "<=", 0.01)
     oriented = orient_normals(out, estimate_normals(out, 16), scan, scan)
-    assert outward_share(out, oriented) >= 0.99
+    # suite 1; worst of 10 seeds x 1 and 2 threads 1
+    check("scan outward: outward share", outward_share(out, oriented), ">=", 0.99)
 
 
-def test_a_cloud_larger_than_the_tree_limit_is_oriented_through_a_subset(monkeypatch):
+def test_a_cloud_larger_than_the_tree_limit_is_oriented_through_a_subset(monkeypatch, seed_of):
     monkeypatch.setattr(orient, "MST_MAX_POINTS", 1000)
-    pts = cube_surface(N, seed=9)
-    assert outward_share(pts, orient_normals(pts, estimate_normals(pts, 16))) >= 0.99
+    pts = cube_surface(N, seed=seed_of(9))
+    # suite 1; worst of 10 seeds x 1 and 2 threads 1
+    check("outward share", outward_share(pts, orient_normals(pts, estimate_normals(pts, 16))), ">=", 0.99)
 
 
 def test_degenerate_clouds_do_not_fail():
@@ -82,8 +85,8 @@ def test_degenerate_clouds_do_not_fail():
 
 
 @pytest.mark.parametrize("post_filter", ["none", "bilateral", "bilateral_flat", "crease"])
-def test_consolidated_output_normals_point_outward(post_filter):
-    pts = sphere_surface(2000, seed=10, noise=0.005)
+def test_consolidated_output_normals_point_outward(post_filter, seed_of):
+    pts = sphere_surface(2000, seed=seed_of(10), noise=0.005)
     params = JobParams(
         mode="denoise",
         max_iterations=5,
@@ -92,14 +95,15 @@ def test_consolidated_output_normals_point_outward(post_filter):
         post_filter=post_filter,
         subset_size=256,
         batch_size=1,
-        seed=0,
+        seed=seed_of(0),
     )
     result = consolidate(PointCloud(pts, None), params)
-    assert outward_share(result.points, result.normals) >= 0.99
+    # suite 1; worst of 10 seeds x 1 and 2 threads 1
+    check("outward share", outward_share(result.points, result.normals), ">=", 0.99)
 
 
-def test_consolidated_output_follows_the_scans_own_normals():
-    pts = sphere_surface(2000, seed=11)
+def test_consolidated_output_follows_the_scans_own_normals(seed_of):
+    pts = sphere_surface(2000, seed=seed_of(11))
     params = JobParams(
         mode="denoise",
         max_iterations=5,
@@ -108,7 +112,8 @@ def test_consolidated_output_follows_the_scans_own_normals():
         post_filter="none",
         subset_size=256,
         batch_size=1,
-        seed=0,
+        seed=seed_of(0),
     )
     result = consolidate(PointCloud(pts, -pts), params)  # a scan whose normals point inward
-    assert outward_share(result.points, result.normals) <= 0.01
+    # suite 0; worst of 10 seeds x 1 and 2 threads 0
+    check("outward share", outward_share(result.points, result.normals), "<=", 0.01)

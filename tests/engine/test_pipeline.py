@@ -5,7 +5,6 @@ distance of every output point to the true surface, and the share of
 points that lie near the cube's 12 edges.
 """
 
-import operator
 from typing import Any
 
 import numpy as np
@@ -16,6 +15,7 @@ from selfsample.io import PointCloud
 from selfsample.labels import label_points
 from selfsample.params import JobParams, Mode
 from selfsample.pipeline import consolidate, post_filter_output
+from tests.engine.figures import check
 
 NOISE = 0.02
 # Enough for the margins noted at the bounds below.
@@ -47,12 +47,10 @@ BILATERAL: Bounds = {"mean": ("<", 0.8), "outward": (">", 0.97)}
 # spread 0.388, worst 0.436 (bf16: 0.430)
 EVEN_DENSITY: Bounds = {"spread": ("<", 0.8)}
 
-COMPARE = {"<": operator.lt, "<=": operator.le, ">": operator.gt, ">=": operator.ge}
-
 
 def within(measured: dict[str, float], bounds: Bounds) -> None:
     for name, (op, bound) in bounds.items():
-        assert COMPARE[op](measured[name], bound), f"{name} = {measured[name]:.4g}, asked {op} {bound}"
+        check(name, measured[name], op, bound)
 
 
 def run(points: np.ndarray, mode: str, iterations: int, seed: int = 0, **overrides: Any) -> tuple[Any, list[Any]]:

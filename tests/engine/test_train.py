@@ -11,6 +11,7 @@ from harness.shapes import cube_surface
 from selfsample.checkpoints import CHECKPOINT_VERSION, UnsafeCheckpoint
 from selfsample.events import Stage, StopReason
 from selfsample.train import TrainConfig, Trainer, pick_device
+from tests.engine.figures import check
 
 
 def config(**over) -> TrainConfig:
@@ -31,8 +32,8 @@ def config(**over) -> TrainConfig:
     return TrainConfig(**base)
 
 
-def make(cfg: TrainConfig) -> Trainer:
-    pts = cube_surface(1200, noise=0.01, seed=1) / np.sqrt(3)
+def make(cfg: TrainConfig, shape_seed: int = 1) -> Trainer:
+    pts = cube_surface(1200, noise=0.01, seed=shape_seed) / np.sqrt(3)
     labels = np.zeros(len(pts), dtype=bool)
     labels[::3] = True
     return Trainer(pts, labels, cfg, torch.device("cpu"))
@@ -158,19 +159,21 @@ def test_asking_for_cuda_without_one_is_a_clear_error():
 STALLED = dict(subset_size=64, lr=1e-12, patience=2, eval_interval=5, min_iterations=40, max_iterations=2000)
 
 
-def test_the_novelty_criterion_ends_a_run_that_has_stopped_improving():
+def test_the_novelty_criterion_ends_a_run_that_has_stopped_improving(seed_of):
     """With a vanishing learning rate nothing changes: the run must end as
     converged soon after min_iterations, long before max_iterations."""
-    out = make(config(**STALLED)).run()
+    out = make(config(**STALLED, seed=seed_of(3)), shape_seed=seed_of(1)).run()
     assert out.stop_reason is StopReason.converged
-    assert 40 <= out.iterations < 400  # long before max_iterations
+    assert out.iterations >= 40
+    # suite 110; worst of 10 seeds x 1 and 2 threads 295
+    check("iterations to converge (max_iterations 2000)", out.iterations, "<", 400)
     assert out.history[-1]["iteration"] == out.iterations
 
 
 @pytest.mark.parametrize("schedule, scale", [("constant", 0.3**2), ("cosine", 1.0)])
-def test_the_criterions_plateaus_cut_the_rate_only_under_the_constant_schedule(schedule, scale):
+def test_the_criterions_plateaus_cut_the_rate_only_under_the_constant_schedule(schedule, scale, seed_of):
     """The cosine schedule decays the rate itself; the plateaus still lead to the stop."""
-    trainer = make(config(**STALLED, lr_schedule=schedule))
+    trainer = make(config(**STALLED, lr_schedule=schedule, seed=seed_of(3)), shape_seed=seed_of(1))
     out = trainer.run()
     assert out.stop_reason is StopReason.converged
     assert trainer.criterion.drops_done == 2
