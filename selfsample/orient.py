@@ -113,7 +113,26 @@ def mst_signs(points: np.ndarray, normals: np.ndarray, k: int = ORIENT_K) -> np.
     seed_nodes = child[~inner]
     centroids = _centroids(points, label, parts)
     flip[seed_nodes] = np.einsum("ij,ij->i", normals[seed_nodes], points[seed_nodes] - centroids[label[seed_nodes]]) < 0
-    return ~_path_parity(flip, np.where(parent >= 0, parent, n), root=n)[:n]
+    keep = ~_path_parity(flip, np.where(parent >= 0, parent, n), root=n)[:n]
+    return _outward_parts(points, normals, keep, label, centroids)
+
+
+def _outward_parts(
+    points: np.ndarray, normals: np.ndarray, keep: np.ndarray, label: np.ndarray, centroids: np.ndarray
+) -> np.ndarray:
+    """Flip every part whose normals, as oriented, point inward on the whole.
+
+    A closed surface's outward normals give a positive flux of ``p - centroid``
+    (three times its volume; uniform samples approximate it), however the part
+    is shaped. The seed alone is one point: on a rib or fin sticking out, the
+    farthest point's normal is near perpendicular to its radius, and its sign
+    then decides the whole part by a coin flip.
+    """
+    signed = np.where(keep, 1.0, -1.0)[:, None] * normals
+    flux = np.bincount(
+        label, weights=np.einsum("ij,ij->i", signed, points - centroids[label]), minlength=len(centroids)
+    )
+    return keep ^ (flux < 0)[label]
 
 
 def _seeds(points: np.ndarray, label: np.ndarray, parts: int) -> np.ndarray:

@@ -62,8 +62,10 @@ ApiKeyHeader = Annotated[str | None, Security(_scheme)]
 """The ``X-API-Key`` header's value (None when absent), documented as the API's security scheme."""
 
 
-def require_caller(request: Request, key: ApiKeyHeader) -> Caller:
-    """Dependency for the /v1 routes: the caller, or 401."""
+async def require_caller(request: Request, key: ApiKeyHeader) -> Caller:
+    """Dependency for the /v1 routes: the caller, or 401. ``async`` though it awaits nothing:
+    FastAPI runs a plain ``def`` dependency in its thread pool, a hop per request that
+    costs more than the key check itself."""
     settings = request.app.state.settings
     if not settings.auth_enabled:
         return Caller(ANONYMOUS)
@@ -84,6 +86,6 @@ CallerDep = Annotated[Caller, Depends(require_caller)]
 """A route parameter that receives the :class:`Caller` (401 before the route runs without a valid key)."""
 
 
-def require_api_key(caller: CallerDep) -> str:
+async def require_api_key(caller: CallerDep) -> str:
     """The caller's identity alone (idempotency namespaces, per-key limits, job owners)."""
     return caller.id

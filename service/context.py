@@ -35,8 +35,9 @@ class Services:
         return Path(self.settings.work_dir).expanduser().resolve() / "uploads"
 
 
-def services(request: Request) -> Services:
-    """The app's services (``app.state.services``, set by :func:`service.app.create_app`)."""
+async def services(request: Request) -> Services:
+    """The app's services (``app.state.services``, set by :func:`service.app.create_app`);
+    ``async`` so that FastAPI calls it on the event loop, not through its thread pool."""
     return request.app.state.services
 
 

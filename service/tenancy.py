@@ -22,6 +22,7 @@ from fastapi import HTTPException, Request
 
 from service.auth import Caller, CallerDep
 from service.context import ServicesDep
+from worker.records import JobRecord
 from worker.retention import Tombstone, read_tombstone
 
 
@@ -40,20 +41,30 @@ def list_owner(caller: Caller) -> str | None:
 
 
 def job_access(request: Request, caller: CallerDep, svc: ServicesDep) -> None:
-    """404 unless the job in the path is the caller's (or the caller sees all); 410 once expired."""
+    """404 unless the job in the path is the caller's (or the caller sees all); 410 once expired.
+
+    The record it reads stays on the request (:func:`checked_record`), so a route that
+    only shows it reads Redis no second time."""
     job_id = request.path_params.get("job_id")
     if job_id is None:
         return
     records = svc.records
-    exists, owner = records.owner_of(job_id)
-    if exists:
-        if not may_see(caller, owner):
+    record = records.get(job_id)
+    if record is not None:
+        if not may_see(caller, record.owner):
             raise no_such_job(job_id)
+        request.state.job_record = record
         return
     tombstone = read_tombstone(records, job_id)
     if tombstone is not None and may_see(caller, tombstone.owner):
         raise HTTPException(410, expired_reason(tombstone))
     raise no_such_job(job_id)
+
+
+def checked_record(request: Request) -> JobRecord:
+    """The job's record as :func:`job_access` read it for this request."""
+    record: JobRecord = request.state.job_record
+    return record
 
 
 def expired_reason(t: Tombstone) -> str:

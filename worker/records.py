@@ -198,13 +198,6 @@ class JobRecords:
     def exists(self, job_id: str) -> bool:
         return bool(self.conn.exists(self.key(job_id)))
 
-    def owner_of(self, job_id: str) -> tuple[bool, str | None]:
-        """Whether the job exists, and its owner: one small read, for access checks."""
-        found, owner = self.conn.hmget(self.key(job_id), ["id", "owner"])
-        if found is None:
-            return False, None
-        return True, None if owner is None else json.loads(owner)
-
     def seq(self, job_id: str) -> int | None:
         raw = self.conn.hget(self.key(job_id), "seq")
         return None if raw is None else int(raw)

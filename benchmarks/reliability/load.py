@@ -92,12 +92,13 @@ async def _open_loop(base: str, ids: list[str], until: float, out: dict, rate: f
                 writer.close()
                 reader, writer = await asyncio.open_connection(host, int(port))
             out["latencies"].append(time.perf_counter() - at)
+            out["due"].append(at - start)
             if not ok:
                 out["errors"] += 1
         writer.close()
 
-    workers = [asyncio.create_task(connection()) for _ in range(connections)]
     start, n = time.perf_counter(), 0
+    workers = [asyncio.create_task(connection()) for _ in range(connections)]
     while time.monotonic() < until:
         at = start + n / rate
         await asyncio.sleep(max(0.0, at - time.perf_counter()))
@@ -154,7 +155,7 @@ async def _drive(
     rate: float | None = None,
 ) -> dict:
     until = time.monotonic() + seconds
-    polls = {"latencies": [], "errors": 0, "error_kinds": []}
+    polls: dict = {"latencies": [], "due": [], "errors": 0, "error_kinds": []}
     events = {"opened": 0, "events": 0, "first_event": [], "errors": 0, "error_kinds": []}
     started = time.monotonic()
     if rate:
@@ -173,6 +174,7 @@ async def _drive(
             "max_ms": _percentile(polls["latencies"], 1.0),
             "errors": polls["errors"],
             "error_kinds": sorted(set(polls["error_kinds"])),
+            **_slow_seconds(polls["due"], polls["latencies"]),
         },
         "streams": {
             "clients": streams,
@@ -184,6 +186,19 @@ async def _drive(
             "error_kinds": sorted(set(events["error_kinds"])),
         },
     }
+
+
+def _slow_seconds(due: list[float], latencies: list[float], over: float = 0.1) -> dict:
+    """Where the tail comes from (open loop): the seconds of the run whose slowest poll
+    took over ``over`` s. A stall of the API delays every poll due during it, so a
+    few stalls make the p99 on their own."""
+    if not due:
+        return {}
+    worst: dict[int, float] = {}
+    for at, latency in zip(due, latencies, strict=True):
+        worst[int(at)] = max(worst.get(int(at), 0.0), latency)
+    slow = sorted(((s, round(1000 * v)) for s, v in worst.items() if v > over), key=lambda sv: -sv[1])
+    return {f"seconds_over_{1000 * over:g}ms": len(slow), "slowest_seconds": slow[:10]}
 
 
 def run(

@@ -33,7 +33,7 @@ from service.schemas import (
     job_view,
     upload_body,
 )
-from service.tenancy import job_access, list_owner, no_such_job
+from service.tenancy import checked_record, job_access, list_owner, no_such_job
 from service.uploads import CheckedUpload, UploadRejected, check_upload, receive_upload
 from worker import lifecycle, submission
 from worker.keys import CURVE, LABELS, PREVIEW_INPUT, PREVIEW_RESULT, job_key
@@ -181,9 +181,10 @@ def list_jobs(
     response_model=JobView,
     responses={200: {"headers": {"Retry-After": RETRY_AFTER}}, **AUTH, **FOUND},
 )
-def get_job(response: Response, job_id: str, svc: ServicesDep) -> JobView:
+async def get_job(request: Request, response: Response, job_id: str) -> JobView:
     """State, progress, parameters, input and result summaries, and the error if it failed."""
-    record = _get(svc, job_id)
+    # The router's job_access read the record; nothing here waits, so no thread-pool hop.
+    record = checked_record(request)
     _retry_after(response, record.state)
     return job_view(record)
 

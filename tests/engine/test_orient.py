@@ -76,6 +76,28 @@ def test_a_cloud_larger_than_the_tree_limit_is_oriented_through_a_subset(monkeyp
     check("outward share", outward_share(pts, orient_normals(pts, estimate_normals(pts, 16))), ">=", 0.99)
 
 
+def sphere_with_a_fin(seed: int) -> tuple[np.ndarray, int]:
+    """A unit sphere and a thin fin sticking out of it along x (a rib, say): the point
+    farthest from the centre is the fin's tip, whose normal is near perpendicular to
+    its radius. Returns the points and how many of them are the sphere's."""
+    rng = np.random.default_rng(seed)
+    sphere = sphere_surface(3000, seed=seed)
+    fin = np.c_[rng.uniform(0.98, 1.4, 300), np.zeros(300), rng.uniform(-0.06, 0.06, 300)]
+    return np.vstack([sphere, fin]), len(sphere)
+
+
+def test_a_part_with_a_fin_sticking_out_still_points_outward(seed_of):
+    """The whole part's sign is its normals' flux, not its farthest point's say (the
+    farthest point alone turns 6 of these 12 inward)."""
+    shares = []
+    for k in range(12):
+        pts, n = sphere_with_a_fin(seed_of(100 + k))
+        oriented = orient_normals(pts, estimate_normals(pts, 16))
+        shares.append(outward_share(pts[:n], oriented[:n]))
+    # suite 0.999; worst of 10 seeds x 1 and 2 threads 0.998
+    check("least outward share of the sphere, of 12", min(shares), ">=", 0.99)
+
+
 def test_degenerate_clouds_do_not_fail():
     assert orient_normals(np.empty((0, 3)), np.empty((0, 3))).shape == (0, 3)
     one = orient_normals(np.array([[1.0, 0.0, 0.0]]), np.array([[-1.0, 0.0, 0.0]]))

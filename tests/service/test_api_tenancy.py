@@ -11,6 +11,7 @@ from __future__ import annotations
 import re
 
 import pytest
+import redis
 
 from harness.api import serve_app, stop_app, wait_for_state
 from harness.jobs import TINY_JOB
@@ -114,6 +115,23 @@ def test_every_job_route_in_the_schema_is_404_to_another_key(api, owned_job):
     assert len(tried) >= 7, tried
     with api.client(OWNER) as c:
         assert c.get(f"/v1/jobs/{job_id}").json()["state"] == "succeeded", "DELETE by another key changed nothing"
+
+
+def test_a_status_poll_reads_the_jobs_record_from_redis_once(api, owned_job, service_settings):
+    """The access check reads the whole record and the route shows that one: a poll
+    costs one Redis read of the job, whoever asks, and another key's poll no more."""
+    key = f"{service_settings.redis_prefix}:job:{owned_job['id']}"
+    conn = redis.Redis.from_url(service_settings.redis_url)
+    for caller, status in ((OWNER, 200), (ADMIN, 200), (OTHER, 404)):
+        with conn.monitor() as monitor, api.client(caller) as c:
+            assert c.get(f"/v1/jobs/{owned_job['id']}").status_code == status
+            token = f"end-of-poll-{caller}"
+            conn.echo(token)
+            seen = []
+            while token not in (command := monitor.next_command())["command"]:
+                if key in command["command"].split():
+                    seen.append(command["command"].split()[0])
+        assert seen == ["HGETALL"], (caller, seen)
 
 
 def test_another_keys_cancel_and_delete_are_404_and_change_nothing(api, owned_job, scan):

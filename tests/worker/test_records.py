@@ -134,9 +134,3 @@ def test_owner_index_is_built_once_for_records_from_before_it(records):
     page, total = records.list(owner="key-a")
     assert total == 1 and page[0].id == old
     assert records.index_owners() == 0, "a second start does not scan again"
-
-
-def test_owner_of_tells_a_missing_job_from_an_unowned_one(records):
-    assert records.owner_of("nope") == (False, None)
-    assert records.owner_of(_new(records)) == (True, None)
-    assert records.owner_of(_new(records, owner="key-a")) == (True, "key-a")
