@@ -29,22 +29,22 @@ SUBSET = 1024
 
 # What each quality test asks, as (comparison, bound) per measured figure. Beside each:
 # the test's own value (seed 0, one thread), then the worst of 10 seeds (other shapes and
-# training seeds) at 1 and at 2 torch threads and of 3 seeds under CPU bf16 autocast, from
-# `python -m tests.engine.margins`.
+# training seeds) at 1 and at 2 torch threads, from `python -m tests.engine.margins` on a
+# CPU with bf16 autocast (training then runs under it: `selfsample.pipeline.CPU_BF16`).
 Bounds = dict[str, tuple[str, float]]
-# mean 0.448, worst 0.459; p95 0.473, worst 0.528
+# mean 0.438, worst 0.456; p95 0.481, worst 0.511
 DENOISE: Bounds = {"mean": ("<", 0.9), "p95": ("<", 1.0)}
-# mean 0.502, worst 0.556; edge share 2.72, worst 2.65 (on a CPU with bf16 autocast)
+# mean 0.502, worst 0.556; edge share 2.72, worst 2.65
 SHARP: Bounds = {"mean": ("<", 1.0), "edge_share": (">", 1.3)}
 # no training, so threads and bf16 change nothing: flat 0.303, worst 0.326; crease 0.606,
 # worst 0.736 (4 of the 10 noisy cubes score above 0.7)
 POST_FILTERS: Bounds = {"flat": ("<", 0.8), "crease": ("<", 0.85)}
-# removed 0.81, worst 0.78; far kept 0, worst 0.0077 (a stray within a few spacings of the
+# removed 0.81, worst 0.78; far kept 0, worst 0.0063 (a stray within a few spacings of the
 # cube survives and the output follows it); far raw 0.057, worst 0.049
 OUTLIERS: Bounds = {"removed": (">=", 0.7), "far_kept": ("<", 0.015), "far_raw": (">", 0.02)}
-# mean 0.524, worst 0.573; outward 0.999, worst 0.994 (on a CPU with bf16 autocast)
+# mean 0.524, worst 0.573; outward 0.999, worst 0.994
 BILATERAL: Bounds = {"mean": ("<", 0.8), "outward": (">", 0.97)}
-# spread 0.388, worst 0.436 (bf16: 0.430)
+# spread 0.391, worst 0.436
 EVEN_DENSITY: Bounds = {"spread": ("<", 0.8)}
 
 
