@@ -83,7 +83,8 @@ def mst_signs(points: np.ndarray, normals: np.ndarray, k: int = ORIENT_K) -> np.
 
     Node ``n`` is a virtual root joined to one seed per connected part of
     the k-NN graph, so one BFS over the forest reaches every point; the
-    sign of a point is the parity of flips along its path from the root.
+    sign of a point is the parity of flips along its path from the root,
+    and each part as a whole then points outward (:func:`_outward_parts`).
     """
     n = len(points)
     k = min(k, n - 1)
@@ -110,11 +111,8 @@ def mst_signs(points: np.ndarray, normals: np.ndarray, k: int = ORIENT_K) -> np.
     up = parent[child]
     inner = up < n
     flip[child[inner]] = np.einsum("ij,ij->i", normals[child[inner]], normals[up[inner]]) < 0
-    seed_nodes = child[~inner]
-    centroids = _centroids(points, label, parts)
-    flip[seed_nodes] = np.einsum("ij,ij->i", normals[seed_nodes], points[seed_nodes] - centroids[label[seed_nodes]]) < 0
     keep = ~_path_parity(flip, np.where(parent >= 0, parent, n), root=n)[:n]
-    return _outward_parts(points, normals, keep, label, centroids)
+    return _outward_parts(points, normals, keep, label, _centroids(points, label, parts))
 
 
 def _outward_parts(

@@ -15,7 +15,6 @@ from .evaluate import TAUS
 from .methods import METHODS
 
 KIND_ORDER = ("sharp", "sparse", "denoise", "real")
-#: Hand-written: where the engine falls short, by how much, what was tried. Appended when present.
 KIND_TITLES = {
     "sharp": "Sharp features (mode sharp)",
     "sparse": "Sparse regions (mode sparse)",

@@ -204,7 +204,6 @@ def job_event_stream(
     ),
 ) -> EventSourceResponse:
     """The job's changes as Server-Sent Events: ``state`` and ``progress``, then ``end``."""
-    _get(svc, job_id)
     if last_event_id is not None and not _STREAM_ID.fullmatch(last_event_id):
         raise HTTPException(422, "Last-Event-ID must be an event id this server sent")
     return EventSourceResponse(job_events(svc.records, svc.aredis, job_id, last_event_id), ping=15)
@@ -252,7 +251,7 @@ def download_result(
     ``ETag`` is its SHA-256; ``Range`` and ``If-None-Match`` are honoured (see service/downloads.py)
     in every format. The first request for a format other than ply and xyz converts the result
     and keeps the file, so that one takes longer."""
-    record = _finished(_get(svc, job_id))
+    record = _finished(checked_record(request))
     key, sha256 = result_file(svc.storage, record, format, lambda: svc.records.exists(job_id))
     download = f"{_stem(record)}-consolidated.{extension(format)}"
     return file_download(
@@ -271,7 +270,7 @@ def download_result(
 def download_artifact(request: Request, job_id: str, name: Artifact, svc: ServicesDep) -> Response:
     """``labels``: the input with a per-point ``label`` (PLY); ``curve``: loss and novelty per
     evaluation (JSON); ``preview_input`` / ``preview_result``: bounded PLY previews for a viewer."""
-    record = _finished(_get(svc, job_id))
+    record = _finished(checked_record(request))
     filename, media, download = ARTIFACT_FILES[name]
     return _stream(request, svc, record, filename, media, f"{_stem(record)}-{download}")
 
