@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from redis.exceptions import RedisError
-from rq.timeouts import BaseTimeoutException
+from rq.timeouts import BaseTimeoutException, JobTimeoutException
 
 from selfsample.events import ProgressEvent, Stage, training_progress
 from worker.records import ACTIVE_STATES, JobRecords, JobState
@@ -67,6 +67,7 @@ class JobReporter:
         self._synced_mtime: int | None = None
         self._stop = False
         self._written: ProgressEvent | None = None
+        self._deadline = clock() + settings.job_timeout
 
     # -- engine callbacks ---------------------------------------------------
 
@@ -100,7 +101,18 @@ class JobReporter:
         self.sync_checkpoint()
 
     def should_stop(self) -> bool:
+        """Whether the engine should stop: a cancel, a deletion or a newer attempt.
+
+        Past the job's time limit it raises RQ's own timeout instead. RQ's alarm
+        fires once, wherever it lands; any handler that catches ``Exception``
+        there (a logging handler, a library's clean-up) swallows it, and the job
+        trains on until the worker kills it and the record blames a crash. The
+        engine asks this every iteration, from a place nothing wraps.
+        """
         now = self.clock()
+        if now > self._deadline:
+            log.warning("job %s: still training past its limit (RQ's alarm was lost); stopping it", self.job_id)
+            raise JobTimeoutException(f"past the job's limit of {self.settings.job_timeout} s")
         if not self._stop and now - self._last_poll >= self.settings.cancel_poll_seconds:
             self._last_poll = now
             try:

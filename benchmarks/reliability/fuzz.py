@@ -26,6 +26,7 @@ import json
 import os
 import random
 import re
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -44,6 +45,7 @@ def _child(argv: list[str]) -> None:
     stats_path = Path(os.environ["FUZZ_STATS"])
     scratch = Path(tempfile.mkdtemp(prefix="fuzz-", dir="/dev/shm" if Path("/dev/shm").is_dir() else None))
     stats = {"inputs": 0, "clouds": 0, "scan_errors": 0, "slowest_s": 0.0}
+    slowest_path = stats_path.with_name("slowest-input")
     last_write = [0.0]
     try:
         import atheris
@@ -74,7 +76,10 @@ def _child(argv: list[str]) -> None:
         except ScanError:
             stats["scan_errors"] += 1
         stats["inputs"] += 1
-        stats["slowest_s"] = max(stats["slowest_s"], time.perf_counter() - started)
+        took = time.perf_counter() - started
+        if took > stats["slowest_s"]:
+            stats["slowest_s"] = took
+            slowest_path.write_bytes(data)
         now = time.monotonic()
         if now - last_write[0] > STATS_EVERY:
             last_write[0] = now
@@ -101,8 +106,12 @@ def _child(argv: list[str]) -> None:
     atheris.Fuzz()
 
 
-def fuzz_readers(seconds: float, workdir: Path, seed: int) -> dict:
-    """Run the child under libFuzzer for ``seconds``; returns its figures."""
+def fuzz_readers(seconds: float, workdir: Path, seed: int, keep: Path | None = None) -> dict:
+    """Run the child under libFuzzer for ``seconds``; returns its figures.
+
+    Crash, timeout and out-of-memory inputs, and the slowest input seen, are
+    copied to ``keep`` (when given): the work directory is temporary, and an
+    input that failed once on a slow machine is the one thing worth having."""
     from benchmarks.reliability import corpus
 
     seeds_dir = workdir / "corpus"
@@ -148,6 +157,9 @@ def fuzz_readers(seconds: float, workdir: Path, seed: int) -> dict:
         + sorted(p.name for p in workdir.glob("timeout-*"))
         + sorted(p.name for p in workdir.glob("oom-*"))
     )
+    if done.returncode != 0:
+        (workdir / "fuzz.log").write_text(done.stderr[-50_000:])
+    kept = _keep(workdir, [*crashes, "slowest-input", "fuzz.log"], keep)
     report = {
         "target": "readers",
         "engine": engine,
@@ -159,10 +171,21 @@ def fuzz_readers(seconds: float, workdir: Path, seed: int) -> dict:
         "peak_rss_mb": _peak_rss(done.stderr),
         "crashes": len(crashes) + (0 if done.returncode == 0 else int(not crashes)),
         "crash_files": crashes,
+        "kept_in": kept,
     }
     if done.returncode != 0:
         report["log_tail"] = done.stderr[-3000:]
     return report
+
+
+def _keep(workdir: Path, names: list[str], keep: Path | None) -> str | None:
+    if keep is None:
+        return None
+    keep.mkdir(parents=True, exist_ok=True)
+    for name in names:
+        if (workdir / name).exists():
+            shutil.copyfile(workdir / name, keep / name)
+    return str(keep)
 
 
 def _peak_rss(log: str) -> int | None:
@@ -254,12 +277,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seconds", type=float, default=300, help="total time, split 2:1 readers:upload")
     parser.add_argument("--target", choices=["both", "readers", "upload"], default="both")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--keep", type=Path, default=Path("bench-out/fuzz"), help="where failing and slowest inputs are copied"
+    )
     args = parser.parse_args(argv)
     share = {"both": (2 / 3, 1 / 3), "readers": (1, 0), "upload": (0, 1)}[args.target]
     reports = []
     with tempfile.TemporaryDirectory(prefix="fuzz-") as tmp:
         if share[0]:
-            reports.append(fuzz_readers(args.seconds * share[0], Path(tmp) / "readers", args.seed))
+            reports.append(fuzz_readers(args.seconds * share[0], Path(tmp) / "readers", args.seed, args.keep))
             print(json.dumps(reports[-1]), flush=True)
         if share[1]:
             reports.append(fuzz_upload(args.seconds * share[1], Path(tmp) / "upload", args.seed))

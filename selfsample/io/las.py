@@ -72,6 +72,10 @@ def read_las(path: Path, max_points: int | None) -> PointCloud:
         raise
     except Exception as exc:  # laspy, struct and the lazrs (Rust) decoder each raise their own kinds
         raise ScanError(f"{path.name}: not a readable LAS/LAZ file ({_reason(path, exc)})") from None
+    except BaseException as exc:
+        if type(exc).__name__ != "PanicException":  # a Rust panic in lazrs, which pyo3 makes a BaseException
+            raise
+        raise ScanError(f"{path.name}: not a readable LAZ file (the decoder failed: {_reason(path, exc)})") from None
     if points.shape[0] < count:
         raise ScanError(
             f"{path.name}: the file is truncated: its header declares {count} points, {points.shape[0]} could be read"
@@ -108,11 +112,16 @@ def _las_normals(attributes: dict[str, np.ndarray]) -> np.ndarray | None:
 def _check_record_counts(path: Path, head: bytes) -> None:
     """Refuse (E)VLR counts the file is too short to hold: laspy reads that many headers, past the end too."""
     size = path.stat().st_size
-    counts = []
-    if len(head) >= 104:
-        counts.append(("VLRs", struct.unpack_from("<I", head, 100)[0], _VLR_HEADER_BYTES))
-    if len(head) >= 247 and head[24] == 1 and head[25] >= 4:
-        counts.append(("extended VLRs", struct.unpack_from("<I", head, 243)[0], _EVLR_HEADER_BYTES))
+    head = head.ljust(375, b"\0")  # laspy reads a field cut short by the end as its bytes there, little-endian
+    counts = [("VLRs", struct.unpack_from("<I", head, 100)[0], _VLR_HEADER_BYTES)]
+    if head[25] >= 4:  # laspy reads EVLRs where the minor version is 4 or more
+        first, count = struct.unpack_from("<QI", head, 235)
+        counts.append(("extended VLRs", count, _EVLR_HEADER_BYTES))
+        if count and first + count * _EVLR_HEADER_BYTES > size:
+            raise ScanError(
+                f"{path.name}: the file is truncated or its header is wrong: it declares {count} extended VLRs "
+                f"from byte {first} of {size}"
+            )
     for what, count, each in counts:
         if count * each > size:
             raise ScanError(
@@ -168,7 +177,7 @@ def _check_chunk_table(path: Path, header: laspy.LasHeader, count: int, size: in
         )
 
 
-def _reason(path: Path, exc: Exception) -> str:
+def _reason(path: Path, exc: BaseException) -> str:
     text = str(exc).replace(str(path), path.name).strip() or type(exc).__name__
     return text[:200]
 

@@ -35,19 +35,24 @@ schema = schemathesis.openapi.from_dict(_schema())
 
 
 @schema.parametrize()
+# The key is a parameter so that each operation's item gets an id of its own
+# (test[GET /v1/jobs][a valid key]): under pytest 9, schemathesis leaves every
+# operation the bare test's id, and pytest-xdist, which schedules by id, would
+# run one operation of the fourteen.
+@pytest.mark.parametrize("key", ["test-key"], ids=["a valid key"])
 @settings(
     max_examples=80,
     deadline=None,
     derandomize=True,
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much, HealthCheck.function_scoped_fixture],
 )
-def test_every_operation_answers_as_its_schema_says_and_never_with_a_server_error(case, api):
+def test_every_operation_answers_as_its_schema_says_and_never_with_a_server_error(case, key, api):
     # positive_data_acceptance expects every schema-valid request to succeed, but a
     # schema cannot say "a readable scan" or "p_source <= p_target": those get 422 by design.
     try:
         case.call_and_validate(
             base_url=api.url,
-            headers={"X-API-Key": "test-key"},
+            headers={"X-API-Key": key},
             excluded_checks=[schemathesis.checks.positive_data_acceptance],
         )
     except FailureGroup as group:

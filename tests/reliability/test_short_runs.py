@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import base64
 import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -28,10 +30,18 @@ def _run(*args: str, timeout: float) -> tuple[int, list[dict]]:
     return done.returncode, objects
 
 
-def test_short_fuzz_of_readers_and_uploads_finds_no_crash_and_no_server_error():
-    rc, reports = _run("benchmarks.reliability.fuzz", "--seconds", "24", timeout=240)
+def _failing_inputs(kept: Path) -> str:
+    """The inputs the fuzzer kept, base64 in the failure message: CI keeps nothing else."""
+    return "\n".join(
+        f"{p.name} ({p.stat().st_size} bytes): {base64.b64encode(p.read_bytes()[:8192]).decode()}"
+        for p in sorted(kept.glob("*"))
+    )
+
+
+def test_short_fuzz_of_readers_and_uploads_finds_no_crash_and_no_server_error(tmp_path):
+    rc, reports = _run("benchmarks.reliability.fuzz", "--seconds", "24", "--keep", str(tmp_path), timeout=240)
     readers, upload, summary = reports
-    assert rc == 0, reports
+    assert rc == 0, json.dumps(reports, indent=1) + "\n" + _failing_inputs(tmp_path)
     assert readers["crashes"] == 0 and readers["inputs"] > 1000
     assert upload["server_errors"] == 0 and upload["connection_failures"] == 0 and upload["inputs"] > 100
     assert summary["failed"] is False

@@ -155,3 +155,13 @@ def test_the_job_timeout_raised_during_a_checkpoint_upload_ends_the_job(setup, t
     with pytest.raises(JobTimeoutException), UnixSignalDeathPenalty(1, JobTimeoutException, job_id="t"):
         reporter.sync_checkpoint(force=True)
     assert time.monotonic() - started < 4
+
+
+def test_the_job_timeout_is_raised_at_the_next_stop_poll_when_rqs_alarm_was_lost(setup):
+    reporter, _, _, _, clock, _ = setup
+    assert reporter.should_stop() is False
+    clock.now += reporter.settings.job_timeout - 1
+    assert reporter.should_stop() is False
+    clock.now += 2
+    with pytest.raises(JobTimeoutException, match=f"limit of {reporter.settings.job_timeout} s"):
+        reporter.should_stop()

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import os
+import struct
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from harness.scans import write_las as harness_write_las
 from selfsample.io import detect_format, read_scan
@@ -71,6 +74,24 @@ def test_laz_chunk_table_claiming_billions_of_chunks_is_refused_before_lazrs_all
     data[table + 4 : table + 8] = (2_009_010_564).to_bytes(4, "little")
     path.write_bytes(bytes(data))
     expect_error(path, "scan.laz", "chunk table is wrong", "2009010564 chunks")
+
+
+@pytest.mark.parametrize("version", [(1, 4), (108, 105), (0, 4)], ids=["1.4", "108.105", "0.4"])
+def test_las_declaring_extended_vlrs_past_its_end_is_refused_before_laspy_loops_over_them(tmp_path, version):
+    # Found by the fuzzer: laspy reads EVLRs wherever the minor version is 4 or
+    # more, whatever the major; a check that wanted 1.x skipped them, and
+    # on tmpfs (where a seek far past the end succeeds) laspy then read 800
+    # million empty EVLR headers, one at a time.
+    data = bytearray(write_las(tmp_path / "scan.las", cloud()).read_bytes())
+    data[24:26] = bytes(version)
+    data[235:247] = struct.pack("<QI", 7_953_754_296_982_789_989, 808_345_888)
+    shm = Path("/dev/shm")
+    path = (shm if shm.is_dir() and os.access(shm, os.W_OK) else tmp_path) / f"evlrs-{os.getpid()}.las"
+    path.write_bytes(bytes(data))
+    try:
+        expect_error(path, path.name, "808345888 extended VLRs")
+    finally:
+        path.unlink()
 
 
 def test_colour_intensity_and_class_are_carried_and_fields_never_recorded_are_not(tmp_path):

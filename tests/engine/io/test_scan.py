@@ -4,6 +4,11 @@ file is read as, and the checks every scan meets whatever its format."""
 from __future__ import annotations
 
 import os
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -132,3 +137,24 @@ def test_write_refuses_nan_points_and_leaves_nothing(tmp_path):
 
 def test_point_cloud_length_is_its_point_count():
     assert len(PointCloud(points=np.zeros((4, 3)))) == 4
+
+
+FUZZ_REGRESSIONS = sorted((Path(__file__).parent / "fuzz_regressions").iterdir())
+
+
+@pytest.mark.parametrize("found", FUZZ_REGRESSIONS, ids=[p.name for p in FUZZ_REGRESSIONS])
+def test_every_input_the_fuzzer_once_hung_or_crashed_on_is_a_scan_error(found, tmp_path):
+    """Read in a child with a deadline (a regression is a hang or a dead process),
+    on tmpfs where there is one: a seek far past the end succeeds there, and
+    that is where the EVLR inputs hung."""
+    shm = Path("/dev/shm")
+    where = Path(tempfile.mkdtemp(dir=shm)) if shm.is_dir() and os.access(shm, os.W_OK) else tmp_path
+    path = where / found.name
+    path.write_bytes(found.read_bytes())
+    code = f"from selfsample.io import ScanError, read_scan\ntry: read_scan({str(path)!r})\nexcept ScanError as e: print(e)"
+    try:
+        done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    finally:
+        shutil.rmtree(where, ignore_errors=True)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.startswith(found.name), done.stdout
