@@ -36,6 +36,7 @@ if str(REPO) not in sys.path:  # run as a file, scripts/ is sys.path[0]: import 
 from annotated_types import Ge, Gt, Le, Lt, MaxLen  # noqa: E402
 from pydantic.fields import FieldInfo  # noqa: E402
 
+from selfsample.options import FLAG_NAMES  # noqa: E402
 from selfsample.params import (  # noqa: E402
     DEFAULT_MIN_ITERATIONS,
     PATCH_FACTOR,
@@ -223,7 +224,7 @@ def default_of(name: str, field: FieldInfo) -> str:
 
 
 def flag_of(name: str, field: FieldInfo) -> str:
-    flag = "--" + name.replace("_", "-")
+    flag = FLAG_NAMES.get(name, "--" + name.replace("_", "-"))
     shown = f"`{flag}` / `--no-{flag[2:]}`" if field.annotation in (bool, bool | None) else f"`{flag}`"
     return shown + (" (submit)" if name in SERVICE_ONLY else "")
 

@@ -27,6 +27,7 @@ from selfsample.options import CliError, add_job_options, check_writable, job_pa
 
 if TYPE_CHECKING:
     from selfsample.events import ProgressEvent
+    from selfsample.params import JobParams
 
 
 # ---- consolidate ---------------------------------------------------------
@@ -96,9 +97,10 @@ def _stop_on_sigint() -> Callable[[], bool]:
 def cmd_consolidate(args: argparse.Namespace) -> int:
     from selfsample.events import JobCanceled, Step, step_event
     from selfsample.io import attributes_for, output_format, read_scan, write_scan
+    from selfsample.mesh import write_mesh
     from selfsample.pipeline import consolidate
 
-    params = job_params_or_fail(args)
+    params = _with_mesh(job_params_or_fail(args), args.mesh_path)
     kind = output_format(args.output)  # unknown or read-only extension: fail before training
     check_writable(Path(args.output))  # so does a folder that is missing or read-only
     bars = _StepBars()
@@ -114,6 +116,8 @@ def cmd_consolidate(args: argparse.Namespace) -> int:
     bars(step_event(Step.writing, 0.0, str(args.output)))
     carried = attributes_for(kind, result.attributes)
     write_scan(args.output, result.points, result.normals, ascii=args.ascii, extra=carried)
+    if result.mesh is not None:
+        write_mesh(args.mesh_path, result.mesh)
     bars(step_event(Step.writing, 1.0, str(args.output)))
     bars.close()
     if dropped := [name for name in result.attributes if name not in carried]:
@@ -126,10 +130,27 @@ def cmd_consolidate(args: argparse.Namespace) -> int:
         f"stop reason: {result.stop_reason.value}; iterations: {result.iterations}; "
         f"training: {result.train_seconds:.1f} s; total: {time.monotonic() - started:.1f} s; "
         f"points in: {result.input_points}; points out: {len(result.points)}; "
-        f"device: {result.device}; written: {args.output}",
+        f"device: {result.device}; written: {args.output}"
+        + (f" and {args.mesh_path} ({len(result.mesh.faces):,} faces)" if result.mesh is not None else ""),
         file=sys.stderr,
     )
     return 0
+
+
+def _with_mesh(params: JobParams, mesh_path: str | None) -> JobParams:
+    """A mesh's file and its method come together: --mesh PATH alone picks the default method."""
+    from selfsample.mesh import DEFAULT_METHOD, mesh_format
+
+    if mesh_path is None:
+        if params.mesh != "none":
+            raise CliError(f"--mesh-method {params.mesh} needs --mesh PATH, the file to write the mesh to")
+        return params
+    try:
+        mesh_format(mesh_path)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    check_writable(Path(mesh_path))
+    return params if params.mesh != "none" else params.model_copy(update={"mesh": DEFAULT_METHOD})
 
 
 # ---- labels ----------------------------------------------------------------
@@ -180,6 +201,13 @@ def add_engine_commands(sub: Any) -> None:
         help="output file; its extension picks the format: .ply, .xyz, .las, .laz or .e57",
     )
     p.add_argument("--ascii", action="store_true", help="write ascii PLY instead of binary")
+    p.add_argument(
+        "--mesh",
+        dest="mesh_path",
+        metavar="PATH",
+        help="also write a surface reconstructed from the output: .ply, .obj or .stl "
+        "(made with --mesh-method, default advancing_front)",
+    )
     add_job_options(p)
     p.set_defaults(func=cmd_consolidate)
 

@@ -19,7 +19,7 @@ class Stage(str, Enum):
 
     preparing = "preparing"  # reading, normalising, outliers, labelling
     training = "training"
-    synthesising = "synthesising"  # synthesis, post-filter, orientation, writing
+    synthesising = "synthesising"  # synthesis, post-filter, orientation, mesh, writing
     done = "done"
 
 
@@ -38,6 +38,7 @@ class Step(str, Enum):
     synthesis = "synthesis"
     post_filter = "post_filter"
     orientation = "orientation"
+    mesh = "mesh"
     writing = "writing"
 
 
@@ -50,6 +51,7 @@ STEP_STAGE = {
     Step.synthesis: Stage.synthesising,
     Step.post_filter: Stage.synthesising,
     Step.orientation: Stage.synthesising,
+    Step.mesh: Stage.synthesising,
     Step.writing: Stage.synthesising,
 }
 

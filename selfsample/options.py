@@ -24,6 +24,11 @@ class CliError(Exception):
     """A problem with the user's input: printed as one line, exit code 2."""
 
 
+#: Fields whose flag is not ``--`` + their name: ``--mesh`` names the mesh's file
+#: (``consolidate --mesh out.ply``), so the method is ``--mesh-method``.
+FLAG_NAMES = {"mesh": "--mesh-method"}
+
+
 def add_job_options(parser: argparse.ArgumentParser, model: type[BaseModel] = JobParams) -> list[str]:
     """One ``--flag`` per field of ``model`` (``time_budget`` -> ``--time-budget``);
     returns the field names added. ``selfsample submit`` passes the service's
@@ -36,7 +41,7 @@ def add_job_options(parser: argparse.ArgumentParser, model: type[BaseModel] = Jo
     names = []
     for name, field in model.model_fields.items():
         names.append(name)
-        flag = "--" + name.replace("_", "-")
+        flag = FLAG_NAMES.get(name, "--" + name.replace("_", "-"))
         help_text = (field.description or "").replace("%", "%%")  # argparse formats help with %
         if field.annotation in (bool, bool | None):
             # Paired flags (--x / --no-x): a boolean that is on by default can be turned off.

@@ -48,6 +48,7 @@ DeviceName = Literal["auto", "cpu", "cuda"]
 PostFilter = Literal["none", "bilateral", "bilateral_flat", "crease"]
 ChamferKind = Literal["squared", "plain", "plane"]
 LrSchedule = Literal["constant", "cosine"]
+MeshMethod = Literal["none", "advancing_front", "alpha_wrap"]
 
 
 class ModeDefaults(BaseModel):
@@ -205,6 +206,14 @@ class JobParams(BaseModel):
     include_input: bool = Field(False, description="append the input points to the output")
     remove_strays: bool = Field(
         True, description="drop synthesised points with no input support (see selfsample.strays)"
+    )
+    mesh: MeshMethod = Field(
+        "none",
+        description=(
+            "also reconstruct a surface from the output (see selfsample.mesh): none; advancing_front "
+            "(interpolates the output points, so its creases stay; may leave holes where the output is thin); "
+            "alpha_wrap (always watertight; edges rounded to about 4 point spacings)"
+        ),
     )
     seed: int = Field(0, ge=0, le=2**32 - 1, description="random seed; same seed, same result")
     device: DeviceName = Field("auto", description="auto (cuda when present), cpu or cuda")

@@ -21,6 +21,7 @@ from typing import Any, TypedDict
 
 import numpy as np
 import torch
+import trimesh
 
 from selfsample.attributes import transfer
 from selfsample.events import (
@@ -34,6 +35,7 @@ from selfsample.events import (
     step_event,
 )
 from selfsample.io import PointCloud
+from selfsample.mesh import reconstruct
 from selfsample.network import NetworkSpec
 from selfsample.output import post_filter_output, synthesise_output
 from selfsample.params import JobParams, ResolvedParams, default_output_points
@@ -93,6 +95,7 @@ class ConsolidationResult:
     outliers: int = 0  # input points removed as outliers
     params: dict[str, Any] = field(default_factory=dict)
     attributes: dict[str, np.ndarray] = field(default_factory=dict)  # the input's, per output point
+    mesh: trimesh.Trimesh | None = None  # over the output points, when params.mesh asks for one
 
 
 def train_config(
@@ -185,6 +188,11 @@ def consolidate(
     )
     kept = {name: np.asarray(values)[prep.inliers] for name, values in cloud.attributes.items()}
     attributes = transfer(input_points, kept, points, normals, input_normals)
+    mesh = None
+    if p.mesh != "none":
+        emit(_after_training(outcome, Step.mesh, 0.0, n_out))
+        mesh = reconstruct(points, p.mesh)
+        emit(_after_training(outcome, Step.mesh, 1.0, n_out))
     emit(
         ProgressEvent(
             stage=Stage.done,
@@ -217,6 +225,7 @@ def consolidate(
         outliers=int((~prep.inliers).sum()),
         params=p.model_dump(mode="json"),
         attributes=attributes,
+        mesh=mesh,
     )
 
 

@@ -39,7 +39,7 @@ class Progress(BaseModel):
     step: str | None = Field(
         None,
         description="the unit of work under way: reading, outliers, labels, training, synthesis, "
-        "post_filter, orientation or writing",
+        "post_filter, orientation, mesh or writing",
     )
     step_fraction: float | None = Field(
         None, description="share of that step done, 0..1 (for training: the same as fraction)"

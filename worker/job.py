@@ -39,6 +39,7 @@ from worker.keys import (
     CHECKPOINT,
     CURVE,
     LABELS,
+    MESH_FILES,
     PREVIEW_INPUT,
     PREVIEW_RESULT,
     RESULT_PLY,
@@ -229,6 +230,8 @@ class JobRun:
             PREVIEW_RESULT: lambda path: write_preview(path, result.points, None),
             CURVE: lambda path: _write_text(path, json.dumps(_jsonable(_curve(result)))),
         }
+        if result.mesh is not None:
+            writers.update({name: _mesh_writer(result.mesh) for name in MESH_FILES.values()})
         # Half of the writing step is making the files, half storing them.
         steps = 2 * len(writers)
         files = {}
@@ -303,6 +306,16 @@ def _writing(reporter: JobReporter, share: float, name: str) -> ProgressEvent:
     if last is None:
         return event
     return replace(last, stage=event.stage, step=event.step, step_fraction=event.step_fraction, message=name)
+
+
+def _mesh_writer(mesh: Any) -> Callable[[Path], Path]:
+    from selfsample.mesh import write_mesh
+
+    def write(path: Path) -> Path:
+        write_mesh(path, mesh)
+        return path
+
+    return write
 
 
 def _write_text(path: Path, text: str) -> Path:

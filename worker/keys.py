@@ -3,7 +3,8 @@
 ``jobs/<id>/`` holds ``input.<format>`` (the upload: ``input.ply``, ``input.xyz`` for
 any text, ``input.las``, ``input.laz``, ``input.e57``, ``input.obj``, ``input.off``), ``checkpoint.pt`` (while
 training), and at the end ``result.ply``, ``result.xyz``, ``labels.ply``,
-``curve.json`` and the bounded ``preview_input.ply`` / ``preview_result.ply``.
+``curve.json``, the bounded ``preview_input.ply`` / ``preview_result.ply``, and
+``mesh.ply``, ``mesh.obj`` and ``mesh.stl`` when the job asked for a mesh.
 The names are also the keys of a job's ``result.files`` (and of the API's
 ``sha256`` map), so they are part of the wire format: change them here only.
 """
@@ -24,6 +25,9 @@ LABELS = "labels.ply"
 
 CURVE = "curve.json"
 """Loss and novelty per evaluation."""
+
+MESH_FILES = {"ply": "mesh.ply", "obj": "mesh.obj", "stl": "mesh.stl"}
+"""The surface over the result's points, in each format it is served in (``params.mesh``)."""
 
 PREVIEW_INPUT = "preview_input.ply"
 PREVIEW_RESULT = "preview_result.ply"

@@ -12,6 +12,7 @@ from __future__ import annotations
 import re
 from enum import Enum
 from pathlib import Path
+from typing import Literal
 
 from fastapi import APIRouter, Depends, Header, HTTPException, Query, Request, Response
 from sse_starlette.sse import EventSourceResponse
@@ -36,7 +37,7 @@ from service.schemas import (
 from service.tenancy import checked_record, job_access, list_owner, no_such_job
 from service.uploads import CheckedUpload, UploadRejected, check_upload, receive_upload
 from worker import lifecycle, submission
-from worker.keys import CURVE, LABELS, PREVIEW_INPUT, PREVIEW_RESULT, job_key
+from worker.keys import CURVE, LABELS, MESH_FILES, PREVIEW_INPUT, PREVIEW_RESULT, job_key
 from worker.lifecycle import LifecycleRefused
 from worker.records import JobRecord, JobState
 from worker.submission import IdempotencyConflict, IdempotencyPending, QueueFull, SubmissionRefused, Submitted
@@ -273,6 +274,36 @@ def download_artifact(request: Request, job_id: str, name: Artifact, svc: Servic
     record = _finished(checked_record(request))
     filename, media, download = ARTIFACT_FILES[name]
     return _stream(request, svc, record, filename, media, f"{_stem(record)}-{download}")
+
+
+MeshFormat = Literal["ply", "obj", "stl"]
+MESH_MEDIA = {"ply": "application/octet-stream", "obj": "text/plain", "stl": "model/stl"}
+
+
+@router.get(
+    "/jobs/{job_id}/mesh",
+    responses={
+        **ERRORS,
+        **DOWNLOAD_RESPONSES,
+        200: {
+            "content": {"application/octet-stream": {}, "text/plain": {}, "model/stl": {}},
+            "description": "the mesh",
+        },
+    },
+)
+def download_mesh(
+    request: Request,
+    job_id: str,
+    svc: ServicesDep,
+    format: MeshFormat = Query("ply", description="ply (binary), obj or stl"),
+) -> Response:
+    """The surface reconstructed over the result's points, for a job submitted with ``mesh``
+    other than ``none``; 404 with the reason for a job that asked for none."""
+    record = _finished(checked_record(request))
+    name = MESH_FILES[format]
+    if name not in (record.result or {}).get("files", {}):
+        raise HTTPException(404, "this job asked for no mesh: submit it with mesh=advancing_front or mesh=alpha_wrap")
+    return _stream(request, svc, record, name, MESH_MEDIA[format], f"{_stem(record)}-mesh.{format}")
 
 
 def _finished(record: JobRecord) -> JobRecord:

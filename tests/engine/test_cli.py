@@ -8,6 +8,8 @@ import sys
 import numpy as np
 import plyfile
 import pytest
+import trimesh
+from scipy.spatial import cKDTree
 
 from harness.shapes import cube_surface
 
@@ -67,6 +69,37 @@ def test_consolidate_to_xyz_follows_the_output_extension(tmp_path, cube_xyz):
     )
     assert r.returncode == 0, r.stderr
     assert np.loadtxt(out).shape == (700, 6)
+
+
+def test_consolidate_with_mesh_writes_a_surface_over_the_output_points(tmp_path, cube_xyz):
+    out, mesh_path = tmp_path / "out.ply", tmp_path / "surface.obj"
+    r = selfsample(
+        "consolidate", str(cube_xyz), "-o", str(out), "--mesh", str(mesh_path),
+        "--max-iterations", "10", "--min-iterations", "0", "--points", "2000",
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    mesh = trimesh.load(mesh_path, force="mesh")
+    points = np.column_stack([plyfile.PlyData.read(str(out))["vertex"][c] for c in "xyz"])
+    assert len(mesh.faces) > 1000
+    # advancing front (the default method): the mesh's vertices are the output's points
+    assert cKDTree(points).query(mesh.vertices)[0].max() < 1e-5
+    assert f"and {mesh_path}" in r.stderr
+
+
+@pytest.mark.parametrize(
+    ("flags", "reason"),
+    [
+        (["--mesh", "surface.xyz"], "a mesh is written as .ply, .obj, .stl"),
+        (["--mesh-method", "alpha_wrap"], "needs --mesh PATH"),
+        (["--mesh", "surface.ply", "--mesh-method", "poisson"], "mesh"),
+    ],
+)
+def test_a_mesh_request_that_cannot_be_met_fails_before_training(tmp_path, cube_xyz, flags, reason):
+    flags = [str(tmp_path / f) if f.startswith("surface") else f for f in flags]
+    r = selfsample("consolidate", str(cube_xyz), "-o", str(tmp_path / "o.ply"), *flags)
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert reason in r.stderr
+    assert not (tmp_path / "o.ply").exists()
 
 
 def test_bad_input_file_exits_non_zero_with_one_line_and_no_output(tmp_path):

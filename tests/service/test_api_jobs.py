@@ -10,6 +10,8 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 import plyfile
 import pytest
+import trimesh
+from scipy.spatial import cKDTree
 
 from harness.api import wait_for_state
 from harness.jobs import TINY_JOB
@@ -27,14 +29,15 @@ def worker(workers):
 
 @pytest.fixture(scope="module")
 def finished_ply_job(api, worker, tmp_path_factory):
-    """One tiny PLY job, of a cube whose x > 0 half is red and the rest blue, run to the
-    end; several tests read what it produced."""
+    """One tiny PLY job, of a cube whose x > 0 half is red and the rest blue, asking for a
+    mesh, run to the end; several tests read what it produced."""
     points = cube_points(2000)
     red = (points[:, 0] > 0).astype(np.uint8) * 255
     colours = {"red": red, "green": np.zeros(2000, np.uint8), "blue": 255 - red}
     scan = write_scan(tmp_path_factory.mktemp("scan") / "cube.ply", points, extra=colours)
     with api.client() as c:
-        r = c.post("/v1/jobs", files={"file": ("cube.ply", scan.read_bytes())}, data=TINY_JOB)
+        data = {**TINY_JOB, "mesh": "advancing_front"}
+        r = c.post("/v1/jobs", files={"file": ("cube.ply", scan.read_bytes())}, data=data)
         assert r.status_code == 202, r.text
         job = r.json()
         return wait_for_state(c, job["id"], {"succeeded", "failed", "canceled"}), r
@@ -92,6 +95,37 @@ def test_labelled_input_and_training_curve_are_artefacts(api, finished_ply_job):
     assert [h["iteration"] for h in history] == sorted(h["iteration"] for h in history)
     assert all("loss" in h and "novelty" in h for h in history)
     assert len(plyfile.PlyData.read(io.BytesIO(preview.content))["vertex"]) == 3000
+
+
+def test_the_mesh_a_job_asked_for_downloads_in_each_format_over_the_results_points(api, finished_ply_job):
+    job, _ = finished_ply_job
+    with api.client() as c:
+        result = c.get(f"/v1/jobs/{job['id']}/result").content
+        meshes = {fmt: c.get(f"/v1/jobs/{job['id']}/mesh", params={"format": fmt}) for fmt in ("ply", "obj", "stl")}
+        again = c.get(f"/v1/jobs/{job['id']}/mesh", headers={"If-None-Match": meshes["ply"].headers["etag"]})
+    vertex = plyfile.PlyData.read(io.BytesIO(result))["vertex"]
+    points = np.stack([vertex["x"], vertex["y"], vertex["z"]], axis=1)
+    faces = set()
+    for fmt, r in meshes.items():
+        assert r.status_code == 200, r.text
+        assert f"cube-mesh.{fmt}" in r.headers["content-disposition"]
+        mesh = trimesh.load(io.BytesIO(r.content), file_type=fmt, force="mesh")
+        faces.add(len(mesh.faces))
+        assert cKDTree(points).query(mesh.vertices)[0].max() < 1e-4
+    assert len(faces) == 1 and faces.pop() > 1000
+    assert again.status_code == 304
+    assert set(job["result"]["files"]) >= {"mesh.ply", "mesh.obj", "mesh.stl"}
+
+
+def test_a_job_that_asked_for_no_mesh_answers_404_with_how_to_ask(api, worker, tmp_path):
+    scan = write_cube(tmp_path / "plain.ply")
+    with api.client() as c:
+        job = c.post("/v1/jobs", files={"file": ("plain.ply", scan.read_bytes())}, data=TINY_JOB).json()
+        assert wait_for_state(c, job["id"], {"succeeded"})["state"] == "succeeded"
+        r = c.get(f"/v1/jobs/{job['id']}/mesh")
+        bad = c.post("/v1/jobs", files={"file": ("plain.ply", scan.read_bytes())}, data={**TINY_JOB, "mesh": "poisson"})
+    assert r.status_code == 404 and "mesh=advancing_front" in r.json()["detail"]
+    assert bad.status_code == 422 and "mesh" in bad.text
 
 
 def test_job_list_is_newest_first_and_filters_by_state(api, finished_ply_job, tmp_path):

@@ -132,6 +132,7 @@ export const STEP_LABELS = {
   synthesis: "synthesis",
   post_filter: "post-filter",
   orientation: "orientation",
+  mesh: "mesh",
   writing: "writing",
 };
 
