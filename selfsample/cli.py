@@ -206,7 +206,7 @@ def add_engine_commands(sub: Any) -> None:
         dest="mesh_path",
         metavar="PATH",
         help="also write a surface reconstructed from the output: .ply, .obj or .stl "
-        "(made with --mesh-method, default advancing_front)",
+        "(made with --mesh-method, default alpha_wrap)",
     )
     add_job_options(p)
     p.set_defaults(func=cmd_consolidate)

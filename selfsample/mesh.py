@@ -102,7 +102,7 @@ def _from_polyhedron(polyhedron: object) -> trimesh.Trimesh:
 #: The mesh files ``write_mesh`` writes, by extension.
 MESH_SUFFIXES = (".ply", ".obj", ".stl")
 #: The method a mesh is made with when a file is asked for and no method is.
-DEFAULT_METHOD: MeshMethod = "advancing_front"
+DEFAULT_METHOD: MeshMethod = "alpha_wrap"
 
 
 def mesh_format(path: str | Path) -> str:

@@ -80,9 +80,10 @@ def test_consolidate_with_mesh_writes_a_surface_over_the_output_points(tmp_path,
     assert r.returncode == 0, r.stderr
     mesh = trimesh.load(mesh_path, force="mesh")
     points = np.column_stack([plyfile.PlyData.read(str(out))["vertex"][c] for c in "xyz"])
-    assert len(mesh.faces) > 1000
-    # advancing front (the default method): the mesh's vertices are the output's points
-    assert cKDTree(points).query(mesh.vertices)[0].max() < 1e-5
+    # alpha wrap (the default method): watertight, close around the output's points
+    assert mesh.is_watertight and len(mesh.faces) > 500
+    spacing = float(cKDTree(points).query(points, k=2)[0][:, 1].mean())
+    assert cKDTree(points).query(mesh.vertices)[0].max() < 3 * spacing
     assert f"and {mesh_path}" in r.stderr
 
 
