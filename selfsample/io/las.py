@@ -116,7 +116,6 @@ def _check_record_counts(path: Path, head: bytes) -> None:
     counts = [("VLRs", struct.unpack_from("<I", head, 100)[0], _VLR_HEADER_BYTES)]
     if head[25] >= 4:  # laspy reads EVLRs where the minor version is 4 or more
         first, count = struct.unpack_from("<QI", head, 235)
-        counts.append(("extended VLRs", count, _EVLR_HEADER_BYTES))
         if count and first + count * _EVLR_HEADER_BYTES > size:
             raise ScanError(
                 f"{path.name}: the file is truncated or its header is wrong: it declares {count} extended VLRs "
