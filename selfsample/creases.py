@@ -36,7 +36,9 @@ For each point to project, its ``k`` nearest points of the cloud:
    planes and their line would cut a false crease into it.
 
 6. given the scan, the point goes onto a fillet rather than the line where
-   the scan shows one: a round of radius r between the same two planes
+   the scan shows one (unless it lies within ``tolerance`` of it already:
+   each point's fillet is its own fit, so moving points that are on the
+   round only jitters them): a round of radius r between the same two planes
    (:mod:`selfsample.fillets`) fits the scan's neighbourhood better than
    the sharp line. Each tested scan point gets a misfit for every radius in
    ``FILLET_SHARES`` of its neighbourhood's radius; the misfits are averaged
@@ -128,11 +130,13 @@ def project_to_creases(
     reference: np.ndarray | None = None,
     on_progress: Callable[[float], None] | None = None,
     fillet: np.ndarray | None = None,
+    tolerance: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray]:
     """(N, 3) points and (N,) bool ``which`` -> (N, 3) points, and (N,) bool: moved.
 
     Only the points ``which`` selects move; every point supports the fits.
-    ``k`` and ``normal_k`` default to :data:`K` and :data:`NORMAL_K`. With
+    ``k`` and ``normal_k`` default to :data:`K` and :data:`NORMAL_K`. A point
+    whose fillet is within ``tolerance`` of it stays where it is. With
     the scan as ``reference``, only points whose nearest scan point sits on
     a crease of the scan move, onto the fillet the scan shows there (if
     any); ``fillet`` gives those (N,) radii directly (0: a sharp crease).
@@ -152,7 +156,7 @@ def project_to_creases(
         if len(queries) == 0:
             break
         report = None if on_progress is None else (lambda share, r=r: on_progress((r + share) / ROUNDS))
-        done = _one_round(out, queries, fillet, k, normal_k, report)
+        done = _one_round(out, queries, fillet, k, normal_k, report, tolerance)
         moved[done] = True
     return out, moved
 
@@ -220,6 +224,7 @@ def _one_round(
     k: int,
     normal_k: int,
     on_progress: Callable[[float], None] | None = None,
+    tolerance: float = 0.0,
 ) -> np.ndarray:
     """Project ``queries`` (indices) of ``points`` in place, fits on the cloud as it
     was at the round's start; returns the indices that moved. ``on_progress``
@@ -231,7 +236,7 @@ def _one_round(
     for start in range(0, len(queries), CHUNK):
         q = queries[start : start + CHUNK]
         dist, idx = tree.query(support[q], k=k, workers=-1)
-        new, ok = _project(support[q], support[idx], normals[idx], dist[:, -1], fillet[q])
+        new, ok = _project(support[q], support[idx], normals[idx], dist[:, -1], fillet[q], tolerance)
         points[q[ok]] = new[ok]
         done.append(q[ok])
         if on_progress is not None and (start // CHUNK) % PROGRESS_CHUNKS == 0:
@@ -240,15 +245,23 @@ def _one_round(
 
 
 def _project(
-    p: np.ndarray, nb: np.ndarray, nb_normals: np.ndarray, radius: np.ndarray, fillet: np.ndarray
+    p: np.ndarray,
+    nb: np.ndarray,
+    nb_normals: np.ndarray,
+    radius: np.ndarray,
+    fillet: np.ndarray,
+    tolerance: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray]:
     """(Q, 3) points, (Q, K, 3) neighbours and their normals, (Q,) radii and
-    fillet radii -> (Q, 3) projections and (Q,) bool: where the model holds."""
+    fillet radii -> (Q, 3) projections and (Q,) bool: where the model holds.
+    A point within ``tolerance`` of its fillet keeps its place."""
     planes, ok = _faces(nb, nb_normals)
     new = _onto_faces(p, *planes, LINE_SHARE * radius)
     rounded = fillet > 0
     if rounded.any():
-        new[rounded] = onto_fillet(p[rounded], Wedge.of(*(x[rounded] for x in planes)), fillet[rounded])
+        onto = onto_fillet(p[rounded], Wedge.of(*(x[rounded] for x in planes)), fillet[rounded])
+        near = np.linalg.norm(onto - p[rounded], axis=1) <= tolerance
+        new[rounded] = np.where(near[:, None], p[rounded], onto)
     return new, ok & (np.linalg.norm(new - p, axis=1) <= 0.5 * radius)
 
 

@@ -38,6 +38,9 @@ EVEN_OVERSAMPLE = 5.0  # even_density synthesises this many times the points ask
 # surface and the crease projection (roughly their times on a 400k-point output).
 STRAYS_SHARE = 0.15
 POST_PARTS = (0.5, 0.15, 0.07, 0.13)
+#: A point on a fillet the scan shows moves onto that fillet only when the filter
+#: left it farther off than this many noise widths (0: every such point moves).
+FILLET_SIGMAS = 1.0
 
 
 def synthesise_output(
@@ -130,9 +133,13 @@ def post_filter_output(
     ``crease`` then projects the sharp-labelled points onto the two faces
     fitted around them (:mod:`selfsample.creases`), which puts back the
     edges G rounded; given the ``scan``, only where the scan shows a crease,
-    and the sharp-labelled points elsewhere (fillets, bores, freeform faces)
-    are filtered like the flat ones. Given the scan, every point the crease step
-    does not place is then held to the scan's own surface: one that the filter
+    and the sharp-labelled points elsewhere (bores, freeform faces)
+    are filtered like the flat ones. Where the scan shows a fillet, its points are
+    filtered too and only those left more than :data:`FILLET_SIGMAS` noise widths
+    off the fillet fitted there go onto it: each point's fillet is fitted to its own
+    neighbourhood, so projecting every point onto its own would jitter the round at
+    the scale normals are estimated on (figures in docs/method.md). Given the scan,
+    every point the crease step does not place is then held to the scan's own surface: one that the filter
     left a few noise widths off it goes onto it (:func:`selfsample.quadrics.onto_scan`).
     Normals come back where the filter computed them and no point moved after it,
     else None."""
@@ -161,14 +168,20 @@ def post_filter_output(
         tested = _post_share(report, _share(0.0, 1), _share(1.0, 1))
         edges[asked], fillet[asked] = scan_creases(scan, points[asked], share=within(tested, 0.4, 1))
     report(Step.post_filter, _share(0.0, 2))
-    mixed = np.where(edges[:, None], points, smooth)
+    # Fillet points start where the filter put them: the projection onto each point's
+    # own fitted fillet only takes those still off it (it jitters the rest).
+    mixed = np.where((edges & (fillet == 0))[:, None], points, smooth)
     noise = 0.0 if scan is None else noise_width(scan)
     if scan is not None:
         pulled = _post_share(report, _share(0.0, 2), _share(1.0, 2))
         mixed[~edges] = onto_scan(mixed[~edges], scan, noise, share=pulled)
     # crease: the moved points' normals would be the blurred ones; re-estimated downstream.
     moved, placed = project_to_creases(
-        mixed, edges, on_progress=lambda share: report(Step.post_filter, _share(share, 3)), fillet=fillet
+        mixed,
+        edges,
+        on_progress=lambda share: report(Step.post_filter, _share(share, 3)),
+        fillet=fillet,
+        tolerance=FILLET_SIGMAS * noise,
     )
     if scan is not None and (stuck := edges & ~placed).any():
         # Crease points that no face fit could place are filtered like the rest.

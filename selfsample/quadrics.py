@@ -87,11 +87,13 @@ def onto_scan(
     scan: np.ndarray,
     noise: float,
     k: int = K,
-    sigmas: float = SIGMAS,
+    sigmas: float | None = None,
     share: Share | None = None,
 ) -> np.ndarray:
     """(M, 3) points, each put onto the quadric of its ``k`` nearest ``scan`` points
-    when it lies more than ``sigmas`` x max(``noise``, the fit's RMS) off it."""
+    when it lies more than ``sigmas`` (default :data:`SIGMAS`) x max(``noise``, the
+    fit's RMS) off it."""
+    sigmas = SIGMAS if sigmas is None else sigmas
     points = np.asarray(points, dtype=np.float64)
     out = points.copy()
     if len(points) == 0 or len(scan) < 6:

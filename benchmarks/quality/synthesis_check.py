@@ -43,7 +43,18 @@ import torch
 from . import cases as cases_mod
 from .evaluate import build_truth, evaluate
 
-KEYS = ("f@0.005", "precision@0.005", "recall@0.005", "nerr_in_out", "dist_mean", "outlier_share")
+KEYS = (
+    "f@0.005",
+    "precision@0.005",
+    "recall@0.005",
+    "nerr_in_out",
+    "dist_mean",
+    "outlier_share",
+    "far_share",
+    "curved_normal_err",
+    "curved_surface",
+    "spurious_edge_share",
+)
 
 
 def _prepared(case: cases_mod.Case, iterations: int):

@@ -139,3 +139,29 @@ def test_given_the_scan_of_a_fillet_the_output_goes_onto_that_fillet_not_onto_a_
     on_false_edge = near_crease(out, 0.003) / max(near_crease(sharp, 0.003), 1)
     # suite 0.415; worst of 10 seeds x 1 and 2 threads 0.415
     check("points on the false edge, fillet model / two planes", on_false_edge, "<", 0.6)
+
+
+def test_points_already_near_the_scans_fillet_keep_their_place_and_points_off_it_go_onto_it(seed_of):
+    """Each point's fillet is fitted to its own neighbourhood, so projecting points that
+    already lie on the round would only jitter them: within ``tolerance`` they stay."""
+    scan = _noisy(rounded_wedge(20_000, radius=0.015, seed=seed_of(14)), 0.0025, seed_of(15))
+    output = _noisy(rounded_wedge(20_000, radius=0.015, seed=seed_of(16)), 0.0003, seed_of(17))
+    off = np.random.default_rng(seed_of(18)).random(len(output)) < 0.1
+    centre = np.array([-0.015, -0.015])
+    outward = output[:, :2] - centre
+    on_arc = (outward[:, 0] > 0) & (outward[:, 1] > 0)  # the round's quarter
+    output[off & on_arc, :2] += 0.01 * outward[off & on_arc] / np.linalg.norm(outward[off & on_arc], axis=1)[:, None]
+    which = np.ones(len(output), dtype=bool)
+    out, _ = project_to_creases(output, which, reference=scan, tolerance=0.0025)
+    kept = on_arc & ~off
+    still = np.mean(np.all(out[kept] == output[kept], axis=1))
+    # suite 0.798; worst of 10 seeds 0.601
+    check("on the round, within the tolerance: share left in place", still, ">", 0.4)
+    before, after = _profile_distance(output[off & on_arc], 0.015), _profile_distance(out[off & on_arc], 0.015)
+    # suite 0.150; worst of 10 seeds 0.519
+    check(
+        "thrown off the round: median distance to the profile, after / before",
+        np.median(after) / np.median(before),
+        "<",
+        0.75,
+    )
