@@ -34,6 +34,9 @@ from selfsample.train import mean_spacing
 #: larger than the spacing bridges bores and slots; a smaller one falls through.
 WRAP_ALPHA_SPACINGS = 4.0
 WRAP_OFFSET_SPACINGS = 0.5
+#: The 8th neighbour of a point spread at random over a surface lies about
+#: 3.2 mean spacings away; a fraction of it is the spacing of a clumped cloud.
+CLUMP_SPACING_PER_8TH = 0.3
 
 
 def reconstruct(points: np.ndarray, method: MeshMethod) -> trimesh.Trimesh:
@@ -76,7 +79,7 @@ def _alpha_wrap(pts: np.ndarray) -> trimesh.Trimesh:
     from CGAL.CGAL_Kernel import Point_3
     from CGAL.CGAL_Polyhedron_3 import Polyhedron_3
 
-    spacing = mean_spacing(pts)
+    spacing = _wrap_spacing(pts)
     vector = Point_3_Vector()
     vector.reserve(len(pts))
     for x, y, z in pts.tolist():
@@ -84,6 +87,18 @@ def _alpha_wrap(pts: np.ndarray) -> trimesh.Trimesh:
     polyhedron = Polyhedron_3()
     alpha_wrap_3(vector, WRAP_ALPHA_SPACINGS * spacing, WRAP_OFFSET_SPACINGS * spacing, polyhedron)
     return _from_polyhedron(polyhedron)
+
+
+def _wrap_spacing(pts: np.ndarray) -> float:
+    """The surface's spacing, also where the points come in clumps.
+
+    A network trained for a few iterations places its points in near
+    duplicates of the input's; their nearest-neighbour distance is a small
+    fraction of the surface's spacing, and a ball of a few such spacings falls
+    through the gaps between clumps into hundreds of shells.
+    """
+    eighth = np.median(cKDTree(pts).query(pts, k=9)[0][:, 8])
+    return max(mean_spacing(pts), CLUMP_SPACING_PER_8TH * float(eighth))
 
 
 def _from_polyhedron(polyhedron: object) -> trimesh.Trimesh:

@@ -36,7 +36,7 @@ from typing import Any
 
 import httpx
 
-from worker.keys import result_format_of
+from worker.keys import MESH_FILES, result_format_of
 from worker.storage import file_sha256
 
 TERMINAL = {"succeeded", "failed", "canceled"}
@@ -224,9 +224,23 @@ class SelfsampleClient:
         leaves ``out`` as it was, when the bytes do not match.
         """
         out = Path(out)
-        fmt = fmt or result_format_of(out)
+        return self._download(
+            f"/v1/jobs/{job_id}/result", {"format": fmt or result_format_of(out)}, out, job_id, sha256
+        )
+
+    def download_mesh(self, job_id: str, out: str | Path) -> Path:
+        """Fetch the job's mesh into ``out``, in the format its extension names
+        (``.ply``, ``.obj`` or ``.stl``), held to the download's ``ETag``."""
+        out = Path(out)
+        fmt = out.suffix.lower().lstrip(".")
+        if fmt not in MESH_FILES:
+            raise ValueError(f"{out}: a mesh is written as {', '.join('.' + f for f in MESH_FILES)}")
+        return self._download(f"/v1/jobs/{job_id}/mesh", {"format": fmt}, out, job_id, None)
+
+    def _download(self, url: str, params: dict[str, str], out: Path, job_id: str, sha256: str | None) -> Path:
+        """Stream ``url`` into ``out`` through a temporary file, checked against
+        ``sha256`` or the download's ETag before it replaces ``out``."""
         out.parent.mkdir(parents=True, exist_ok=True)
-        url, params = f"/v1/jobs/{job_id}/result", {"format": fmt}
         if sha256 and out.is_file() and file_sha256(out) == sha256:
             return out  # already there, byte for byte
         fd, tmp_name = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".part")

@@ -16,7 +16,7 @@ from typing import Any, get_args
 
 from selfsample.options import CliError, check_writable
 from service.client import ApiError, ChecksumMismatch, JobFailed, SelfsampleClient, Unreachable
-from worker.keys import STORED_RESULTS, ResultFormat, result_format_of
+from worker.keys import MESH_FILES, STORED_RESULTS, ResultFormat, result_format_of
 
 # selfsample.io.FORMATS, spelt out: the station client does not load the readers (laspy, pye57) to name them.
 SCAN_FORMATS = ("ply", "xyz", "las", "laz", "e57", "obj", "off")
@@ -47,6 +47,13 @@ def add_submit_parser(subparsers: Any) -> None:
     p.add_argument("-o", "--output", type=Path, help="write the result here (implies --wait)")
     p.add_argument(
         "--format", choices=get_args(ResultFormat), help="result format (default: from -o's extension; else ply)"
+    )
+    p.add_argument(
+        "--mesh",
+        dest="mesh_path",
+        type=Path,
+        help="also reconstruct a surface (--mesh-method, default alpha_wrap) and write it here: "
+        ".ply, .obj or .stl (implies --wait)",
     )
     p.add_argument(
         "--scan-format", choices=SCAN_FORMATS, help="format of SCAN (default: the server detects it from the content)"
@@ -81,10 +88,12 @@ def run_submit(args: argparse.Namespace) -> int:
     try:
         if args.output:
             check_writable(args.output)  # before the upload: the result must have somewhere to go
+        if args.mesh_path:
+            params["mesh"] = _mesh_method(args.mesh_path, params.get("mesh"))
         with SelfsampleClient(args.server, args.api_key, retries=args.retries) as client:
             job = client.submit(args.scan, params, idempotency_key=args.idempotency_key, scan_format=args.scan_format)
             print(job["id"])
-            if not (args.wait or args.output):
+            if not (args.wait or args.output or args.mesh_path):
                 return EXIT_OK
             with _ProgressBar(disabled=args.quiet) as bar:
                 job = client.wait(job["id"], timeout=args.timeout, on_update=bar.update)
@@ -95,6 +104,8 @@ def run_submit(args: argparse.Namespace) -> int:
                 stored = STORED_RESULTS.get(fmt)  # the other formats are checked against their download's ETag
                 out = client.download(job["id"], args.output, fmt, sha256=checksums.get(stored) if stored else None)
                 print(f"wrote {out}", file=sys.stderr)
+            if args.mesh_path:
+                print(f"wrote {client.download_mesh(job['id'], args.mesh_path)}", file=sys.stderr)
             return EXIT_OK
     except ApiError as exc:
         print(f"selfsample submit: the server refused (HTTP {exc.status}): {exc.reason}", file=sys.stderr)
@@ -105,6 +116,18 @@ def run_submit(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         print("selfsample submit: interrupted; the job keeps running on the server", file=sys.stderr)
         return 130
+
+
+def _mesh_method(path: Path, asked: str | None) -> str:
+    """The mesh method a job with ``--mesh PATH`` asks for, checked before the upload."""
+    from selfsample.mesh import DEFAULT_METHOD
+
+    if path.suffix.lower().lstrip(".") not in MESH_FILES:
+        raise CliError(f"--mesh {path}: a mesh is written as {', '.join('.' + f for f in MESH_FILES)}")
+    if asked == "none":
+        raise CliError(f"--mesh {path} asks for a mesh, and --mesh-method none for none")
+    check_writable(path)
+    return asked or DEFAULT_METHOD
 
 
 def _summary(job: dict[str, Any]) -> None:

@@ -85,6 +85,39 @@ def test_job_page_draws_input_and_result_in_3d(page, dashboard, succeeded_job):
         assert drawn.mean() > 0.01, f"the {which} view shows almost no points"
 
 
+@pytest.fixture(scope="module")
+def meshed_job(dashboard, cube_scan) -> dict:
+    job = dashboard.submit(cube_scan, label="browser-mesh", mesh="alpha_wrap")
+    done = dashboard.wait(job["id"])
+    assert done["state"] == "succeeded", done
+    return done
+
+
+def _drawn_share(img: np.ndarray) -> float:
+    return float((np.abs(img - np.array([0x0F, 0x17, 0x2A], float)).sum(axis=2) > 30).mean())
+
+
+def test_job_page_shows_the_jobs_mesh_over_its_result_points(page, dashboard, meshed_job):
+    page.goto(dashboard.url + f"#/jobs/{meshed_job['id']}")
+    expect(page.locator("#viewer-result[data-mesh='1']")).to_be_attached(timeout=60_000)
+    expect(page.locator("#viewer-result-caption")).to_contain_text("mesh (alpha wrap)")
+    canvas = page.locator("#viewer-result canvas")
+    points = image_of(canvas.screenshot())
+    page.select_option("#result-shows", "mesh")
+    mesh_shot = canvas.screenshot()
+    # A surface covers what its points leave between them, shaded by facet.
+    assert _drawn_share(image_of(mesh_shot)) > _drawn_share(points) + 0.05
+    assert pixel_spread(mesh_shot) > 5
+    page.select_option("#result-shows", "both")
+    assert np.abs(image_of(canvas.screenshot()) - image_of(mesh_shot)).mean() > 0.1
+
+
+def test_a_job_without_a_mesh_offers_no_mesh_view(page, dashboard, succeeded_job):
+    page.goto(dashboard.url + f"#/jobs/{succeeded_job['id']}")
+    expect(page.locator("#viewer-result[data-loaded='1']")).to_be_attached(timeout=60_000)
+    expect(page.locator("#result-shows")).to_be_hidden()
+
+
 def test_colouring_by_displacement_changes_the_result_view(page, dashboard, succeeded_job):
     page.goto(dashboard.url + f"#/jobs/{succeeded_job['id']}")
     expect(page.locator("#viewer-result[data-loaded='1']")).to_be_attached(timeout=60_000)

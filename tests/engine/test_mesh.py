@@ -43,6 +43,14 @@ def test_alpha_wrap_is_watertight_even_over_a_hole_in_the_cloud(cube):
     check("farthest vertex from the cube, in spacings", np.abs(cube_distance(mesh.vertices)).max() / spacing, "<", 0.75)
 
 
+def test_alpha_wrap_of_a_cloud_in_near_duplicate_clumps_is_one_surface(cube, seed_of):
+    rng = np.random.default_rng(seed_of(4))
+    clumped = np.concatenate([cube[:1500] + rng.normal(0, 1e-4, (1500, 3)) for _ in range(4)])
+    mesh = reconstruct(clumped, "alpha_wrap")
+    assert mesh.is_watertight and len(mesh.split(only_watertight=False)) == 1
+    assert mesh.area > 20  # about the cube's 24, not a shell around each clump
+
+
 def test_too_few_points_or_an_unknown_method_is_a_value_error(cube):
     with pytest.raises(ValueError, match="at least 4 points"):
         reconstruct(cube[:3], "advancing_front")

@@ -14,6 +14,7 @@ import laspy
 import numpy as np
 import plyfile
 import pytest
+import trimesh
 
 from harness import REPO
 from harness.ports import free_port
@@ -212,3 +213,26 @@ def _zombie(pid: int) -> bool:
         return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] == "Z"
     except OSError:
         return True
+
+
+def test_submit_with_mesh_writes_the_jobs_surface_beside_the_result(served, tmp_path):
+    scan = write_cube(tmp_path / "cube.ply")
+    out, mesh = tmp_path / "consolidated.ply", tmp_path / "surface.stl"
+    done = _submit(
+        served, str(scan), "--api-key", "station-key", *JOB_OPTIONS, "-q", "-o", str(out), "--mesh", str(mesh)
+    )
+    assert done.returncode == 0, done.stderr
+    surface = trimesh.load(mesh, force="mesh")
+    assert len(surface.faces) > 100 and surface.is_watertight  # alpha wrap, the default method
+    lo, hi = surface.bounds
+    assert np.all(lo > -1.3) and np.all(hi < 1.3) and np.all(lo < -0.8) and np.all(hi > 0.8)  # around [-1, 1]^3
+
+
+def test_submit_refuses_a_mesh_file_it_cannot_write_as_a_mesh_before_any_upload(served, tmp_path):
+    scan = write_cube(tmp_path / "cube.ply")
+    wrong = _submit(served, str(scan), "--api-key", "station-key", "--mesh", str(tmp_path / "cube.xyz"))
+    assert wrong.returncode == 2 and ".ply, .obj, .stl" in wrong.stderr
+    none = _submit(
+        served, str(scan), "--api-key", "station-key", "--mesh", str(tmp_path / "m.ply"), "--mesh-method", "none"
+    )
+    assert none.returncode == 2 and "--mesh-method none" in none.stderr

@@ -146,6 +146,13 @@ export const api = {
   deleteJob: (id) => request("DELETE", `v1/jobs/${encodeURIComponent(id)}`),
   curve: (id) => request("GET", `v1/jobs/${encodeURIComponent(id)}/artifacts/curve`),
   paramSchema: () => request("GET", "dashboard/params.json"),
+  mesh: (id, signal) =>
+    request("GET", `v1/jobs/${encodeURIComponent(id)}/mesh`, {
+      query: { format: "stl" },
+      headers: { Accept: "model/stl" },
+      raw: true,
+      signal,
+    }),
   preview: (id, which, maxPoints, signal) =>
     request("GET", `v1/jobs/${encodeURIComponent(id)}/preview`, {
       query: { which, max_points: maxPoints },

@@ -97,6 +97,7 @@ export function jobView(job) {
     id: job.id,
     state: job.state || "queued",
     mode: params.mode || job.mode || "sharp",
+    mesh: params.mesh && params.mesh !== "none" ? params.mesh : null,
     label: params.label || job.label || "",
     inputName: input.name || input.filename || job.filename || "(unnamed)",
     inputPoints: input.points ?? input.point_count ?? null,

@@ -67,6 +67,14 @@ export function renderJobPage(root, { id, navigate, showError }) {
     el("option", { value: "displacement" }, "displacement (distance to the input)"),
     el("option", { value: "plain" }, "plain"),
   );
+  const resultShows = el(
+    "select",
+    { id: "result-shows", "aria-label": "The result view shows" },
+    el("option", { value: "points" }, "points"),
+    el("option", { value: "mesh" }, "mesh"),
+    el("option", { value: "both" }, "mesh and points"),
+  );
+  const resultShowsLabel = el("label", { class: "inline", hidden: true }, "Result shows ", resultShows);
   const legend = el("div", { class: "legend", id: "viewer-legend" });
   const viewerMsg = el("div", { class: "muted", id: "viewer-message", hidden: true });
 
@@ -98,7 +106,7 @@ export function renderJobPage(root, { id, navigate, showError }) {
     el(
       "section",
       { class: "card" },
-      el("div", { class: "toolbar" }, el("h3", {}, "Input and result"), el("span", { class: "spacer" }), el("label", { class: "inline" }, "Colour by ", colorMode)),
+      el("div", { class: "toolbar" }, el("h3", {}, "Input and result"), el("span", { class: "spacer" }), resultShowsLabel, el("label", { class: "inline" }, "Colour by ", colorMode)),
       viewerMsg,
       el(
         "div",
@@ -294,6 +302,9 @@ export function renderJobPage(root, { id, navigate, showError }) {
     const b = new mod.CloudViewer(viewerResult);
     a.linkWith(b);
     views = { mod, input: a, result: b, frame: null };
+    resultShows.addEventListener("change", () => {
+      views.result.showMesh(resultShows.value !== "points", resultShows.value !== "mesh");
+    });
     colorMode.addEventListener("change", () => {
       views.input.setColorMode(colorMode.value === "displacement" ? "plain" : colorMode.value);
       views.result.setColorMode(colorMode.value);
@@ -330,6 +341,20 @@ export function renderJobPage(root, { id, navigate, showError }) {
     return data;
   }
 
+  async function loadMesh(vw) {
+    try {
+      const { corners, triangles } = await vw.mod.readStl(await api.mesh(id));
+      if (disposed) return;
+      vw.result.setMesh(corners, vw.frame);
+      vw.result.showMesh(resultShows.value !== "points", resultShows.value !== "mesh");
+      resultCaption.textContent += `; mesh (${jobView(job).mesh.replace("_", " ")}): ${count(triangles)} triangles`;
+      resultShowsLabel.hidden = false;
+      viewerResult.dataset.mesh = "1";
+    } catch (e) {
+      resultCaption.textContent += `; the mesh cannot be shown: ${e.message}`;
+    }
+  }
+
   async function loadPreviews() {
     const v = jobView(job);
     const key = TERMINAL_STATES.includes(v.state) ? v.state : "active";
@@ -353,6 +378,7 @@ export function renderJobPage(root, { id, navigate, showError }) {
         vw.result.setCloud(result, vw.frame);
         vw.result.setColorMode(colorMode.value);
         viewerResult.dataset.loaded = "1";
+        if (v.mesh) await loadMesh(vw);
       }
       viewerInput.dataset.loaded = "1";
       renderLegend();

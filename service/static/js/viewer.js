@@ -128,6 +128,46 @@ export class CloudViewer {
     this.render();
   }
 
+  /** A surface over the result (triangle corners, 9 floats a triangle), drawn with the points. */
+  setMesh(corners, frame) {
+    this._dropMesh();
+    const pos = new Float32Array(corners.length);
+    for (let i = 0; i < pos.length; i += 3) {
+      pos[i] = (corners[i] - frame.center.x) / frame.radius;
+      pos[i + 1] = (corners[i + 1] - frame.center.y) / frame.radius;
+      pos[i + 2] = (corners[i + 2] - frame.center.z) / frame.radius;
+    }
+    const geom = new THREE.BufferGeometry();
+    geom.setAttribute("position", new THREE.BufferAttribute(pos, 3));
+    geom.computeVertexNormals();
+    // Normal colours need no lights, and show every facet's orientation.
+    this.mesh = new THREE.Mesh(geom, new THREE.MeshNormalMaterial({ side: THREE.DoubleSide, flatShading: true }));
+    this.scene.add(this.mesh);
+    this.render();
+  }
+
+  /** Surface, points, or both (the surface then translucent: it lies just outside its points). */
+  showMesh(mesh, points) {
+    if (this.mesh) {
+      const m = this.mesh.material;
+      this.mesh.visible = mesh;
+      m.transparent = mesh && points;
+      m.opacity = m.transparent ? 0.45 : 1;
+      m.depthWrite = !m.transparent;
+      m.needsUpdate = true;
+    }
+    if (this.points) this.points.visible = points;
+    this.render();
+  }
+
+  _dropMesh() {
+    if (!this.mesh) return;
+    this.scene.remove(this.mesh);
+    this.mesh.geometry.dispose();
+    this.mesh.material.dispose();
+    this.mesh = null;
+  }
+
   resetCamera() {
     this._framed = true;
     this.camera.position.set(0.9, 0.7, 2.6);
@@ -179,6 +219,7 @@ export class CloudViewer {
       this.points.geometry.dispose();
       this.points.material.dispose();
     }
+    this._dropMesh();
     this.renderer.dispose();
   }
 }
@@ -196,4 +237,18 @@ export async function readPreview(resp) {
   const displacement = hasDisp ? new Float32Array(buf, 12 * n, n) : null;
   const labels = hasLabels ? new Uint8Array(buf, 16 * n, n) : null;
   return { positions, displacement, labels, count: n, total };
+}
+
+/** Triangle corners (9 floats a triangle) of a binary STL (the mesh endpoint's format=stl). */
+export async function readStl(resp) {
+  const buf = await resp.arrayBuffer();
+  const view = new DataView(buf);
+  const n = buf.byteLength >= 84 ? view.getUint32(80, true) : -1;
+  if (n < 0 || buf.byteLength < 84 + 50 * n) throw new Error("The mesh from the server is incomplete");
+  const corners = new Float32Array(9 * n);
+  for (let t = 0; t < n; t++) {
+    const at = 84 + 50 * t + 12; // past the facet's normal
+    for (let j = 0; j < 9; j++) corners[9 * t + j] = view.getFloat32(at + 4 * j, true);
+  }
+  return { corners, triangles: n };
 }
