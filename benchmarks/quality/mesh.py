@@ -8,7 +8,11 @@ One shape per family (``--shapes`` for others), each as its family case
 engine consolidates it at defaults (sharp mode, ``--budget`` seconds); then
 every method of :mod:`selfsample.mesh` reconstructs both the raw input and
 the consolidated cloud, each in a child process so its time and peak memory
-are its own. Against the true mesh (the unit-diagonal frame) it reports:
+are its own. ``poisson`` is a candidate measured here and not shipped:
+MeshLab's screened Poisson (``pip install -e ".[mesh-bench]"``), at depth 8, over the
+engine's oriented output normals, and over the raw input's normals as the
+engine estimates and orients them. Against the true mesh (the unit-diagonal
+frame) it reports:
 
 * Chamfer: the mean of the two directed mean distances (mesh to truth over
   50k area samples of the mesh, truth to mesh over 50k of the truth);
@@ -20,13 +24,15 @@ are its own. Against the true mesh (the unit-diagonal frame) it reports:
   true one (so a noisy mesh, sharp everywhere, scores low);
 * watertight, faces, seconds and peak RSS.
 
-Rows go to ``<out>/mesh.jsonl``; the table is printed and, with
-``--publish``, written to ``benchmarks/quality/MESH.md``.
+Rows go to ``<out>/mesh.jsonl`` and meshes to ``<out>/meshes/``; the table
+is printed and, with ``--publish``, written to ``benchmarks/quality/MESH.md``
+with a picture of every shape's meshes (``figures/mesh-<shape>.png``).
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import multiprocessing
 import time
@@ -38,22 +44,39 @@ import trimesh
 from scipy.spatial import cKDTree
 
 from .cases import build_case, data_dir
-from .methods import RunSettings, run_engine
+from .methods import RunSettings, consolidate_case
 from .metrics import SurfaceIndex, sample_segments, sharp_edge_segments
+from .report_figures import save_small
 
 SHAPES = ("stepped_block", "flange", "rounded_plate", "ribbed_box", "torus")
-METHODS = ("advancing_front", "alpha_wrap")
+METHODS = ("advancing_front", "alpha_wrap", "poisson")
+#: Screened Poisson's octree depth (MeshLab's default): a 256^3 grid, cells of
+#: about 0.4% of the part's size, near the families' noise.
+POISSON_DEPTH = 8
 SAMPLES = 50_000
 TAU = 0.005
 EDGE_SPACING = 0.002
 PUBLISHED = Path(__file__).with_name("MESH.md")
 
 
-def _reconstruct_child(points: np.ndarray, method: str, out: Any) -> None:
+def screened_poisson(points: np.ndarray, normals: np.ndarray) -> trimesh.Trimesh:
+    import pymeshlab
+
+    meshes = pymeshlab.MeshSet()
+    meshes.add_mesh(pymeshlab.Mesh(vertex_matrix=points, v_normals_matrix=normals))
+    meshes.generate_surface_reconstruction_screened_poisson(depth=POISSON_DEPTH, preclean=True)
+    m = meshes.current_mesh()
+    return trimesh.Trimesh(vertices=m.vertex_matrix(), faces=m.face_matrix(), process=False)
+
+
+def _reconstruct_child(points: np.ndarray, normals: np.ndarray, method: str, out: Any) -> None:
     from selfsample.mesh import reconstruct
 
     started = time.perf_counter()
-    mesh = reconstruct(points, method)  # type: ignore[arg-type]
+    if method == "poisson":
+        mesh = screened_poisson(points, normals)
+    else:
+        mesh = reconstruct(points, method)  # type: ignore[arg-type]
     seconds = time.perf_counter() - started
     # VmHWM, not ru_maxrss: Linux carries ru_maxrss over exec, so a spawned
     # child would report its parent's peak at the fork
@@ -62,11 +85,11 @@ def _reconstruct_child(points: np.ndarray, method: str, out: Any) -> None:
     out.send((np.asarray(mesh.vertices), np.asarray(mesh.faces), seconds, peak))
 
 
-def reconstruct_measured(points: np.ndarray, method: str) -> tuple[trimesh.Trimesh, float, float]:
+def reconstruct_measured(points: np.ndarray, normals: np.ndarray, method: str) -> tuple[trimesh.Trimesh, float, float]:
     """The mesh, its seconds and the child's peak RSS in MiB (the child imports only what it needs)."""
     context = multiprocessing.get_context("spawn")
     receive, send = context.Pipe(duplex=False)
-    child = context.Process(target=_reconstruct_child, args=(points, method, send))
+    child = context.Process(target=_reconstruct_child, args=(points, normals, method, send))
     child.start()
     vertices, faces, seconds, peak = receive.recv()
     child.join()
@@ -99,16 +122,29 @@ def mesh_scores(mesh: trimesh.Trimesh, truth: trimesh.Trimesh, truth_index: Surf
     }
 
 
-def run_shape(shape: str, budget: float, methods: list[str], seed: int, log_path: Path) -> list[dict[str, Any]]:
-    """The shape's rows, each appended to ``log_path`` as it is measured."""
+def input_normals(points: np.ndarray) -> np.ndarray:
+    """The raw scan's normals as the engine estimates and orients its own output's."""
+    from selfsample.labels import estimate_normals
+    from selfsample.orient import orient_normals
+    from selfsample.output import NORMAL_K
+
+    return orient_normals(points, estimate_normals(points, NORMAL_K))
+
+
+def run_shape(shape: str, budget: float, methods: list[str], seed: int, out: Path) -> list[dict[str, Any]]:
+    """The shape's rows, each appended to ``<out>/mesh.jsonl`` as it is measured."""
     case = build_case(f"fam:{shape}", data_dir())
     assert case.mesh is not None
-    consolidated, info = run_engine(case, RunSettings(budget=budget, seed=seed), case.mode)
+    result = consolidate_case(case, RunSettings(budget=budget, seed=seed), case.mode)
     truth_index = SurfaceIndex(case.mesh)
+    (out / "meshes").mkdir(parents=True, exist_ok=True)
+    case.mesh.export(out / "meshes" / f"{shape}-truth.ply")
     rows = []
-    for cloud_name, cloud in (("input", case.points), ("consolidated", consolidated)):
+    clouds = (("input", case.points, input_normals(case.points)), ("consolidated", result.points, result.normals))
+    for cloud_name, cloud, normals in clouds:
         for method in methods:
-            mesh, seconds, peak = reconstruct_measured(cloud, method)
+            mesh, seconds, peak = reconstruct_measured(cloud, normals, method)
+            mesh.export(out / "meshes" / f"{shape}-{cloud_name}-{method}.ply")
             rows.append(
                 {
                     "shape": shape,
@@ -118,12 +154,12 @@ def run_shape(shape: str, budget: float, methods: list[str], seed: int, log_path
                     "seconds": round(seconds, 2),
                     "peak_rss_mb": round(peak, 1),
                     "budget": budget,
-                    "iterations": info["iterations"] if cloud_name == "consolidated" else None,
+                    "iterations": result.iterations if cloud_name == "consolidated" else None,
                     **mesh_scores(mesh, case.mesh, truth_index),
                 }
             )
             print(json.dumps(rows[-1]), flush=True)
-            with open(log_path, "a") as log:
+            with open(out / "mesh.jsonl", "a") as log:
                 log.write(json.dumps(rows[-1]) + "\n")
     return rows
 
@@ -143,6 +179,51 @@ def table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def picture(shape: str, methods: list[str], meshes: Path, path: Path) -> Path | None:
+    """The true mesh beside each method's mesh of the input (top) and of the
+    consolidated cloud (below), all from one viewpoint, shaded by facet."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    truth_file = meshes / f"{shape}-truth.ply"
+    if not truth_file.is_file():
+        return None
+    truth = trimesh.load(truth_file, force="mesh")
+    centre, size = truth.bounds.mean(axis=0), float(np.ptp(truth.bounds, axis=0).max())
+    light = np.array([0.4, -0.5, 0.75]) / np.linalg.norm([0.4, -0.5, 0.75])
+    fig = plt.figure(figsize=(2.4 * (len(methods) + 1), 4.8))
+    panels = [(0, "truth", truth_file)] + [
+        (row * (len(methods) + 1) + 1 + j, f"{cloud}: {method}", meshes / f"{shape}-{cloud}-{method}.ply")
+        for row, cloud in enumerate(("input", "consolidated"))
+        for j, method in enumerate(methods)
+    ]
+    for at, title, file in panels:
+        ax = fig.add_subplot(2, len(methods) + 1, at + 1, projection="3d")
+        ax.set_axis_off()
+        ax.set_title(title, fontsize=8)
+        if not file.is_file():
+            continue
+        mesh = trimesh.load(file, force="mesh", process=False)
+        shade = 0.25 + 0.7 * np.abs(mesh.face_normals @ light)
+        faces = Poly3DCollection((mesh.triangles - centre) / size, linewidths=0)
+        faces.set_facecolor(np.column_stack([shade * 0.55, shade * 0.7, shade * 0.9, np.ones_like(shade)]))
+        ax.add_collection3d(faces)
+        for set_lim in (ax.set_xlim, ax.set_ylim, ax.set_zlim):
+            set_lim(-0.38, 0.38)
+        ax.set_box_aspect((1, 1, 1))
+        ax.view_init(elev=30, azim=-60)
+    fig.suptitle(
+        f"{shape}: the true mesh, and each reconstruction of the input and of the consolidated cloud", fontsize=9
+    )
+    fig.tight_layout()
+    save_small(fig, path)
+    plt.close(fig)
+    return path
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--shapes", default=",".join(SHAPES))
@@ -153,6 +234,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--publish", action="store_true", help=f"write the table to {PUBLISHED.name}")
     parser.add_argument("--report-only", action="store_true", help="rebuild the table from <out>/mesh.jsonl")
     args = parser.parse_args(argv)
+    if "poisson" in args.methods.split(",") and not args.report_only and importlib.util.find_spec("pymeshlab") is None:
+        parser.error('poisson needs pymeshlab: pip install -e ".[mesh-bench]" (or leave it out of --methods)')
     log_path = args.out / "mesh.jsonl"
     if args.report_only:
         rows = [json.loads(line) for line in log_path.read_text().splitlines() if line.strip()]
@@ -160,17 +243,24 @@ def main(argv: list[str] | None = None) -> int:
         args.out.mkdir(parents=True, exist_ok=True)
         rows = []
         for shape in args.shapes.split(","):
-            rows += run_shape(shape, args.budget, args.methods.split(","), args.seed, log_path)
+            rows += run_shape(shape, args.budget, args.methods.split(","), args.seed, args.out)
     text = table(rows)
     print(text)
     if args.publish:
         budgets = ", ".join(sorted({f"{r['budget']:g}" for r in rows}))
+        methods = list(dict.fromkeys(r["method"] for r in rows))
+        pictures = []
+        for shape in dict.fromkeys(r["shape"] for r in rows):
+            path = picture(shape, methods, args.out / "meshes", PUBLISHED.parent / "figures" / f"mesh-{shape}.png")
+            if path is not None:
+                pictures.append(f"![{shape}](figures/{path.name})")
         PUBLISHED.write_text(
             "# Meshes: the consolidated cloud against the raw scan\n\n"
             f"`python -m benchmarks.quality.mesh --budget {budgets}`: one shape per family, 20k points with the "
             "family's noise and outliers; the engine at defaults for that many seconds of training, then each "
-            "reconstruction of the raw input and of the consolidated cloud (see the module's docstring for the "
-            "measures; distances in the unit-diagonal frame).\n\n" + text + "\n"
+            "reconstruction of the raw input and of the consolidated cloud (poisson, MeshLab's screened Poisson, is "
+            "measured here only; see the module's docstring for the "
+            "measures; distances in the unit-diagonal frame).\n\n" + text + "\n\n" + "\n".join(pictures) + "\n"
         )
     return 0
 

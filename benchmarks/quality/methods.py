@@ -68,6 +68,22 @@ def engine_missing() -> str | None:
 
 def run_engine(case: Case, settings: RunSettings, mode: str) -> tuple[np.ndarray, dict[str, Any]]:
     """The project's method with its default settings, at the case's target size."""
+    result = consolidate_case(case, settings, mode)
+    info = {
+        "mode": mode,
+        "stop_reason": getattr(result.stop_reason, "value", str(result.stop_reason)),
+        "iterations": int(result.iterations),
+        "train_seconds": float(result.train_seconds),
+        "device": str(result.device),
+        "overrides": dict(settings.overrides),
+        "subset_size": int(getattr(result, "subset_size", 0)),
+        "balanced": bool(getattr(result, "balanced", True)),
+    }
+    return result.points, info
+
+
+def consolidate_case(case: Case, settings: RunSettings, mode: str) -> Any:
+    """The engine's whole result (points, oriented normals, run figures) for the case."""
     from selfsample.io import PointCloud
     from selfsample.params import JobParams
     from selfsample.pipeline import consolidate
@@ -80,18 +96,7 @@ def run_engine(case: Case, settings: RunSettings, mode: str) -> tuple[np.ndarray
         "device": settings.device,
         **settings.overrides,
     }
-    result = consolidate(PointCloud(points=case.points.copy(), normals=None), JobParams(**options))
-    info = {
-        "mode": mode,
-        "stop_reason": getattr(result.stop_reason, "value", str(result.stop_reason)),
-        "iterations": int(result.iterations),
-        "train_seconds": float(result.train_seconds),
-        "device": str(result.device),
-        "overrides": dict(settings.overrides),
-        "subset_size": int(getattr(result, "subset_size", 0)),
-        "balanced": bool(getattr(result, "balanced", True)),
-    }
-    return result.points, info
+    return consolidate(PointCloud(points=case.points.copy(), normals=None), JobParams(**options))
 
 
 def _cgal(fn: Callable[[Case], np.ndarray]) -> Callable[[Case, RunSettings], tuple[np.ndarray, dict[str, Any]]]:

@@ -137,11 +137,10 @@ def child(method: str, shape: str, points: int, out: Path, budget: float | None)
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
-def score(shape: str, points: int, output: np.ndarray | None) -> dict[str, float]:
-    from benchmarks.quality.evaluate import build_truth, evaluate
+def score(case: Any, truth: Any, output: np.ndarray | None) -> dict[str, float]:
+    from benchmarks.quality.evaluate import evaluate
 
-    case = build(shape, points)
-    measures = evaluate(case, build_truth(case), case.points if output is None else output).measures
+    measures = evaluate(case, truth, case.points if output is None else output).measures
     return {k: float(measures[k]) for k in MEASURES if k in measures}
 
 
@@ -161,20 +160,25 @@ def main(argv: list[str] | None = None) -> int:
         run = run_engine if args.child == "engine" else run_ear
         print(json.dumps(run(args.shape, sizes[0], args.out, args.budget)))
         return 0
+    from benchmarks.quality.evaluate import build_truth
+
     table = args.out / "scaling.json"
     rows: dict[str, Any] = json.loads(table.read_text()) if table.exists() else {}
     for n in sizes:
         # The scan is made here and read by the children, so their peak
         # memory is the method's own, not the mesh library's.
-        np.save(args.out / f"input-{n}.npy", build(args.shape, n).points)
-        row: dict[str, Any] = {"input": {"quality": score(args.shape, n, None)}}
+        # (built once: at millions of points the case and its truth take minutes)
+        case = build(args.shape, n)
+        truth = build_truth(case)
+        np.save(args.out / f"input-{n}.npy", case.points)
+        row: dict[str, Any] = {"input": {"quality": score(case, truth, None)}}
         print(f"{n:,} points: engine ...", flush=True)
         row["engine"] = child("engine", args.shape, n, args.out, args.budget)
-        row["engine"]["quality"] = score(args.shape, n, np.load(args.out / f"engine-{n}.npy"))
+        row["engine"]["quality"] = score(case, truth, np.load(args.out / f"engine-{n}.npy"))
         if not args.no_ear:
             print(f"{n:,} points: ear ...", flush=True)
             row["ear"] = child("ear", args.shape, n, args.out, args.budget)
-            row["ear"]["quality"] = score(args.shape, n, np.load(args.out / f"ear-{n}.npy"))
+            row["ear"]["quality"] = score(case, truth, np.load(args.out / f"ear-{n}.npy"))
         row["load"] = os.getloadavg()[0]
         rows[f"{args.shape}:{n}"] = row
         table.write_text(json.dumps(rows, indent=1, sort_keys=True))
