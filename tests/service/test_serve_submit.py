@@ -130,6 +130,29 @@ def test_submit_exits_non_zero_with_the_servers_reason(served, tmp_path):
     assert no_key.returncode == 2 and "API key" in no_key.stderr
 
 
+def test_submit_with_mesh_writes_the_jobs_surface_beside_the_result(served, tmp_path):
+    scan = write_cube(tmp_path / "cube.ply")
+    out, mesh = tmp_path / "consolidated.ply", tmp_path / "surface.stl"
+    done = _submit(
+        served, str(scan), "--api-key", "station-key", *JOB_OPTIONS, "-q", "-o", str(out), "--mesh", str(mesh)
+    )
+    assert done.returncode == 0, done.stderr
+    surface = trimesh.load(mesh, force="mesh")
+    assert len(surface.faces) > 100 and surface.is_watertight  # alpha wrap, the default method
+    lo, hi = surface.bounds
+    assert np.all(lo > -1.3) and np.all(hi < 1.3) and np.all(lo < -0.8) and np.all(hi > 0.8)  # around [-1, 1]^3
+
+
+def test_submit_refuses_a_mesh_file_it_cannot_write_as_a_mesh_before_any_upload(served, tmp_path):
+    scan = write_cube(tmp_path / "cube.ply")
+    wrong = _submit(served, str(scan), "--api-key", "station-key", "--mesh", str(tmp_path / "cube.xyz"))
+    assert wrong.returncode == 2 and ".ply, .obj, .stl" in wrong.stderr
+    none = _submit(
+        served, str(scan), "--api-key", "station-key", "--mesh", str(tmp_path / "m.ply"), "--mesh-method", "none"
+    )
+    assert none.returncode == 2 and "--mesh-method none" in none.stderr
+
+
 def test_submit_retries_until_an_unreachable_server_gives_up(tmp_path):
     scan = write_cube(tmp_path / "cube.ply")
     env = {k: v for k, v in os.environ.items() if not k.startswith("SELFSAMPLE_")}
@@ -171,6 +194,7 @@ def test_submit_refuses_an_output_it_cannot_write_before_any_upload(tmp_path, wh
     assert done.stdout == ""  # no job id: nothing was submitted
 
 
+# The module's server is stopped by the last test below: tests that submit go above these two.
 def test_serve_restarts_a_worker_that_dies(served):
     url, proc, _, _ = served
     workers = [p for p in _children(proc.pid) if b"rq.cli" in Path(f"/proc/{p}/cmdline").read_bytes()]
@@ -213,26 +237,3 @@ def _zombie(pid: int) -> bool:
         return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] == "Z"
     except OSError:
         return True
-
-
-def test_submit_with_mesh_writes_the_jobs_surface_beside_the_result(served, tmp_path):
-    scan = write_cube(tmp_path / "cube.ply")
-    out, mesh = tmp_path / "consolidated.ply", tmp_path / "surface.stl"
-    done = _submit(
-        served, str(scan), "--api-key", "station-key", *JOB_OPTIONS, "-q", "-o", str(out), "--mesh", str(mesh)
-    )
-    assert done.returncode == 0, done.stderr
-    surface = trimesh.load(mesh, force="mesh")
-    assert len(surface.faces) > 100 and surface.is_watertight  # alpha wrap, the default method
-    lo, hi = surface.bounds
-    assert np.all(lo > -1.3) and np.all(hi < 1.3) and np.all(lo < -0.8) and np.all(hi > 0.8)  # around [-1, 1]^3
-
-
-def test_submit_refuses_a_mesh_file_it_cannot_write_as_a_mesh_before_any_upload(served, tmp_path):
-    scan = write_cube(tmp_path / "cube.ply")
-    wrong = _submit(served, str(scan), "--api-key", "station-key", "--mesh", str(tmp_path / "cube.xyz"))
-    assert wrong.returncode == 2 and ".ply, .obj, .stl" in wrong.stderr
-    none = _submit(
-        served, str(scan), "--api-key", "station-key", "--mesh", str(tmp_path / "m.ply"), "--mesh-method", "none"
-    )
-    assert none.returncode == 2 and "--mesh-method none" in none.stderr
