@@ -28,7 +28,6 @@ from scipy.spatial import cKDTree
 
 from selfsample.io.atomic import atomic_write
 from selfsample.params import MeshMethod
-from selfsample.train import mean_spacing
 
 #: alpha_wrap's ball radius and offset, in mean point spacings: a ball much
 #: larger than the spacing bridges bores and slots; a smaller one falls through.
@@ -97,8 +96,8 @@ def _wrap_spacing(pts: np.ndarray) -> float:
     fraction of the surface's spacing, and a ball of a few such spacings falls
     through the gaps between clumps into hundreds of shells.
     """
-    eighth = np.median(cKDTree(pts).query(pts, k=9)[0][:, 8])
-    return max(mean_spacing(pts), CLUMP_SPACING_PER_8TH * float(eighth))
+    dist = cKDTree(pts).query(pts, k=9)[0]  # itself, then its 8 nearest
+    return max(float(dist[:, 1].mean()), CLUMP_SPACING_PER_8TH * float(np.median(dist[:, 8])), 1e-12)
 
 
 def _from_polyhedron(polyhedron: object) -> trimesh.Trimesh:

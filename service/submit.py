@@ -16,7 +16,7 @@ from typing import Any, get_args
 
 from selfsample.options import CliError, check_writable
 from service.client import ApiError, ChecksumMismatch, JobFailed, SelfsampleClient, Unreachable
-from worker.keys import MESH_FILES, STORED_RESULTS, ResultFormat, result_format_of
+from worker.keys import STORED_RESULTS, ResultFormat, result_format_of
 
 # selfsample.io.FORMATS, spelt out: the station client does not load the readers (laspy, pye57) to name them.
 SCAN_FORMATS = ("ply", "xyz", "las", "laz", "e57", "obj", "off")
@@ -120,10 +120,12 @@ def run_submit(args: argparse.Namespace) -> int:
 
 def _mesh_method(path: Path, asked: str | None) -> str:
     """The mesh method a job with ``--mesh PATH`` asks for, checked before the upload."""
-    from selfsample.mesh import DEFAULT_METHOD
+    from selfsample.mesh import DEFAULT_METHOD, mesh_format
 
-    if path.suffix.lower().lstrip(".") not in MESH_FILES:
-        raise CliError(f"--mesh {path}: a mesh is written as {', '.join('.' + f for f in MESH_FILES)}")
+    try:
+        mesh_format(path)
+    except ValueError as exc:
+        raise CliError(f"--mesh {exc}") from None
     if asked == "none":
         raise CliError(f"--mesh {path} asks for a mesh, and --mesh-method none for none")
     check_writable(path)

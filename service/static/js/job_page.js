@@ -302,9 +302,7 @@ export function renderJobPage(root, { id, navigate, showError }) {
     const b = new mod.CloudViewer(viewerResult);
     a.linkWith(b);
     views = { mod, input: a, result: b, frame: null };
-    resultShows.addEventListener("change", () => {
-      views.result.showMesh(resultShows.value !== "points", resultShows.value !== "mesh");
-    });
+    resultShows.addEventListener("change", () => showResultAs(views));
     colorMode.addEventListener("change", () => {
       views.input.setColorMode(colorMode.value === "displacement" ? "plain" : colorMode.value);
       views.result.setColorMode(colorMode.value);
@@ -341,12 +339,16 @@ export function renderJobPage(root, { id, navigate, showError }) {
     return data;
   }
 
+  function showResultAs(vw) {
+    vw.result.showMesh(resultShows.value !== "points", resultShows.value !== "mesh");
+  }
+
   async function loadMesh(vw) {
     try {
       const { corners, triangles } = await vw.mod.readStl(await api.mesh(id));
       if (disposed) return;
       vw.result.setMesh(corners, vw.frame);
-      vw.result.showMesh(resultShows.value !== "points", resultShows.value !== "mesh");
+      showResultAs(vw);
       resultCaption.textContent += `; mesh (${jobView(job).mesh.replace("_", " ")}): ${count(triangles)} triangles`;
       resultShowsLabel.hidden = false;
       viewerResult.dataset.mesh = "1";
