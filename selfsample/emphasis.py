@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .events import Share
 from .labels import label_points
 from .params import Mode
 
@@ -24,13 +25,14 @@ OVERSAMPLE = 2.0
 
 
 def edge_weighted_subset(
-    points: np.ndarray, n_keep: int, weight: float, k: int, rng: np.random.Generator
+    points: np.ndarray, n_keep: int, weight: float, k: int, rng: np.random.Generator, share: Share | None = None
 ) -> np.ndarray:
-    """``n_keep`` of ``points`` (N, 3), sharp-labelled ones ``weight`` times as likely to be kept."""
+    """``n_keep`` of ``points`` (N, 3), sharp-labelled ones ``weight`` times as likely to be kept.
+    ``share`` hears the labelling's progress (about a minute at 4M points)."""
     if n_keep >= len(points):
         return points
     if len(points) < 3:  # too few to label: a plain draw
         return points[rng.choice(len(points), size=n_keep, replace=False)]
-    sharp = label_points(points, Mode.sharp, min(k, len(points)))
+    sharp = label_points(points, Mode.sharp, min(k, len(points)), share=share)
     w = np.where(sharp, weight, 1.0)
     return points[rng.choice(len(points), size=n_keep, replace=False, p=w / w.sum())]

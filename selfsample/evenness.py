@@ -23,25 +23,40 @@ from __future__ import annotations
 
 import numpy as np
 
+from .events import Share
+
 #: Bisection steps on the cell size: the count is then within a hair of n_keep.
 STEPS = 40
 
 
+#: Bits of a cell's key per axis: the bisection's smallest cell (a millionth of the
+#: span) leaves fewer than 2**20 cells along an axis.
+KEY_BITS = 21
+
+
 def occupied_cells(points: np.ndarray, origin: np.ndarray, size: float) -> np.ndarray:
-    """Index of the first point in each occupied cell of side ``size``."""
-    keys = np.floor((points - origin) / size).astype(np.int64)
-    return np.unique(keys, axis=0, return_index=True)[1]
+    """Index of the first point in each occupied cell of side ``size``, in the
+    cells' lexicographic order. The three cell coordinates are packed into one
+    integer: a 1-D unique sorts several times faster than one over rows."""
+    cells = np.floor((points - origin) / size).astype(np.int64)
+    if cells.size and (cells.min() < 0 or cells.max() >= 1 << KEY_BITS):
+        return np.unique(cells, axis=0, return_index=True)[1]
+    keys = (cells[:, 0] << (2 * KEY_BITS)) | (cells[:, 1] << KEY_BITS) | cells[:, 2]
+    return np.unique(keys, return_index=True)[1]
 
 
-def even_subset(points: np.ndarray, n_keep: int, rng: np.random.Generator) -> np.ndarray:
-    """``n_keep`` of ``points`` (pass several times more), one per voxel."""
+def even_subset(points: np.ndarray, n_keep: int, rng: np.random.Generator, share: Share | None = None) -> np.ndarray:
+    """``n_keep`` of ``points`` (pass several times more), one per voxel.
+    ``share`` hears the bisection's progress."""
     if n_keep >= len(points):
         return points
     shuffled = points[rng.permutation(len(points))]  # so the point kept per cell is random
     origin = shuffled.min(axis=0)
     span = float((shuffled.max(axis=0) - origin).max()) or 1.0
     small, large = span * 1e-6, span  # small: every point its own cell
-    for _ in range(STEPS):
+    for step in range(STEPS):
+        if share is not None:
+            share(step / STEPS)
         size = np.sqrt(small * large)
         if len(occupied_cells(shuffled, origin, size)) > n_keep:
             small = size

@@ -79,9 +79,30 @@ def project(points: np.ndarray, wedge: Wedge, radius: np.ndarray) -> np.ndarray:
 
 def misfit(points: np.ndarray, wedge: Wedge, radii: np.ndarray) -> np.ndarray:
     """(Q, K, 3) neighbours, (Q, R) candidate radii -> (Q, R) their summed squared
-    distances to each plane-arc-plane (one radius at a time: the working set
-    stays at a few (Q, K) arrays)."""
-    columns = [(distances(points, wedge, radii[:, j : j + 1])[:, 0] ** 2).sum(axis=1) for j in range(radii.shape[1])]
+    distances to each plane-arc-plane.
+
+    The same distances as :func:`distances`, in squared form from the
+    section coordinates computed once: each face's squared distance is the
+    squared distance to its plane plus the squared overshoot past its
+    tangent point, and the arc's is (distance to its centre - r) squared
+    where the point faces the arc. One radius at a time: the working set
+    stays at a few (Q, K) arrays. (The crease test's costliest step at scan
+    size: this form is about 3x faster than taking each closest point.)"""
+    u, v = wedge.section(points)
+    cos, sin = wedge.cos_phi[:, None], wedge.sin_phi[:, None]
+    to_a = u**2  # squared distances to face a's plane ...
+    along_b = u * sin + v * cos
+    to_b = (u * cos - v * sin) ** 2  # ... and to face b's
+    columns = []
+    for j in range(radii.shape[1]):
+        r = radii[:, j : j + 1]
+        t = wedge.tangent(r)
+        d2 = np.minimum(to_a + np.minimum(v - t, 0.0) ** 2, to_b + np.minimum(along_b - t, 0.0) ** 2)
+        du, dv = u - r, v - t
+        beta = -dv / sin
+        on_arc = (beta >= 0) & (-du + beta * cos >= 0) & (r > 0)
+        d2 = np.where(on_arc, np.minimum(d2, (np.hypot(du, dv) - r) ** 2), d2)
+        columns.append(d2.sum(axis=1))
     return np.stack(columns, axis=1)
 
 

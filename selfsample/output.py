@@ -33,7 +33,7 @@ from selfsample.synthesis import synthesise
 NORMAL_K = 16
 STRAY_MARGIN = 0.03  # synthesise this much more, so outliers and strays can go
 EVEN_OVERSAMPLE = 5.0  # even_density synthesises this many times the points asked for
-# Shares of the post-filter step's progress: outliers and strays, then the
+# Shares of the post-filter step's progress: outliers, strays and the output draw, then the
 # bilateral filter, the labels and crease test, the pull-back onto the scan's
 # surface and the crease projection (roughly their times on a 400k-point output).
 STRAYS_SHARE = 0.15
@@ -84,15 +84,15 @@ def synthesise_output(
         if p.remove_outliers:
             # The same test as on the input: what G made of an outlier the
             # input test missed is as isolated in the output as it was there.
-            new = drop_outliers(new, n_even, within(share, 0, 0.4))
+            new = drop_outliers(new, n_even, within(share, 0, 0.3))
         if p.remove_strays:
-            new = keep_supported(new, prep.unit, n_even, rng, share=within(share, 0.4, 1))
+            new = keep_supported(new, prep.unit, n_even, rng, share=within(share, 0.3, 0.7))
         elif len(new) > n_even:
             new = new[rng.choice(len(new), size=n_even, replace=False)]
         if p.even_density:
-            new = even_subset(new, n_new, rng)
+            new = even_subset(new, n_new, rng, within(share, 0.7, 1))
         elif (weight := ResolvedParams.of(p).edge_weight) > 1:
-            new = edge_weighted_subset(new, n_new, weight, ResolvedParams.of(p).k, rng)
+            new = edge_weighted_subset(new, n_new, weight, ResolvedParams.of(p).k, rng, within(share, 0.7, 1))
         report(Step.post_filter, STRAYS_SHARE)
     new, normals = post_filter_output(new, p, prep.unit, report)
     # The input joins in its own coordinates, so included points are exact.

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from selfsample.evenness import even_subset
+from selfsample.evenness import even_subset, occupied_cells
 from selfsample.labels import density
 from tests.engine.figures import check
 
@@ -55,3 +55,13 @@ def test_asking_for_every_point_returns_the_cloud():
 def test_exact_duplicates_still_give_the_count_asked():
     cloud = np.repeat(np.random.default_rng(0).normal(size=(50, 3)), 10, axis=0)
     assert even_subset(cloud, 200, np.random.default_rng(0)).shape == (200, 3)
+
+
+def test_occupied_cells_keeps_the_first_point_of_every_cell_in_the_cells_order():
+    rng = np.random.default_rng(4)
+    pts = rng.uniform(-1, 1, (20_000, 3))
+    origin, size = pts.min(axis=0), 0.05
+    cells = np.floor((pts - origin) / size).astype(np.int64)
+    expected = np.lexsort(cells.T[::-1])  # rows in lexicographic order, stable
+    first = expected[np.r_[True, np.any(np.diff(cells[expected], axis=0) != 0, axis=1)]]
+    assert np.array_equal(occupied_cells(pts, origin, size), first)

@@ -63,3 +63,16 @@ def test_a_point_off_the_corner_goes_onto_the_arc_not_the_line():
 
 def _rows(wedge: Wedge, n: int) -> Wedge:
     return Wedge(*(np.repeat(getattr(wedge, f), n, axis=0) for f in ("e1", "e2", "origin", "cos_phi", "sin_phi")))
+
+
+@pytest.mark.parametrize("angle_deg", [45.0, 90.0, 150.0])
+def test_the_misfit_sums_the_squared_distances_to_each_plane_arc_plane(angle_deg):
+    rng = np.random.default_rng(3)
+    pts, _ = filleted_section(64 * 40, angle_deg, 0.04)
+    pts = (pts + rng.normal(0, 0.03, pts.shape)).reshape(64, 40, 3)  # around the corner and past it
+    _, one = filleted_section(10, angle_deg, 0.0)
+    wedge = _rows(one, 64)
+    radii = rng.uniform(0, 0.1, (64, 6))
+    radii[:, 0] = 0.0
+    expected = np.stack([(distances(pts, wedge, radii[:, j : j + 1])[:, 0] ** 2).sum(axis=1) for j in range(6)], axis=1)
+    assert np.allclose(misfit(pts, wedge, radii), expected, rtol=1e-9, atol=1e-12)

@@ -11,6 +11,8 @@ import numpy as np
 import pytest
 
 from selfsample.creases import scan_creases
+from selfsample.emphasis import edge_weighted_subset
+from selfsample.evenness import STEPS, even_subset
 from selfsample.events import chunk_starts, within
 from selfsample.labels import estimate_normals, label_points
 from selfsample.outliers import drop_outliers, inlier_mask
@@ -78,3 +80,15 @@ def test_normals_and_the_scan_crease_test_report_their_share(box):
     ok, fillet = scan_creases(scan, asked, share=shares.append)
     assert np.array_equal(ok, plain[0]) and np.array_equal(fillet, plain[1])
     rises_to_one(shares, 5)
+
+
+def test_the_output_draws_report_their_share_without_changing_what_they_keep(box):
+    """Sharp mode's edge-weighted draw labels the whole synthesised cloud (twice the
+    output), sparse mode's voxel draw bisects over five times the output."""
+    draw = lambda share: edge_weighted_subset(box, N // 2, 2.0, 16, np.random.default_rng(2), share)  # noqa: E731
+    assert np.array_equal(draw(None), draw(lambda s: None))
+    rises_to_one(reported(draw), N // 32_768)
+    even = lambda share: even_subset(box, N // 5, np.random.default_rng(2), share)  # noqa: E731
+    assert np.array_equal(even(None), even(lambda s: None))
+    shares = reported(even)
+    assert len(shares) == STEPS and shares == sorted(shares) and shares[-1] < 1.0
