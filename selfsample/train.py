@@ -127,9 +127,20 @@ def lr_factor_at(fraction: float, schedule: str, floor: float) -> float:
 MarkCallback = Callable[["Trainer", float], None]
 
 
-def mean_spacing(points: np.ndarray) -> float:
-    """Mean distance of a point to its nearest other point; the novelty unit."""
-    d, _ = cKDTree(points).query(points, k=2)
+#: Points whose nearest neighbours give the mean spacing (a deterministic stride).
+SPACING_SAMPLES = 200_000
+
+
+def mean_spacing(points: np.ndarray, tree: cKDTree | None = None) -> float:
+    """Mean distance of a point to its nearest other point; the novelty unit.
+
+    Over at most :data:`SPACING_SAMPLES` points (a mean's relative error of
+    about 0.1% there), on ``tree`` when one is already built over ``points``:
+    at 5M points a second tree and a query of every point stood for about
+    20 s between the labels and training's first step, with no progress."""
+    tree = cKDTree(points) if tree is None else tree
+    sample = points[:: max(1, -(-len(points) // SPACING_SAMPLES))]
+    d, _ = tree.query(sample, k=2, workers=-1)
     return float(max(d[:, 1].mean(), 1e-12))
 
 
@@ -164,7 +175,7 @@ class Trainer:
         src, tgt = probe_sampler.sample_batch(config.probes)
         self.probe_src = self.points[torch.from_numpy(src).to(device)]
         self.probe_tgt = self.points[torch.from_numpy(tgt).to(device)]
-        self.spacing = mean_spacing(self.points_np)
+        self.spacing = mean_spacing(self.points_np, self.tree)
         self.prev_probe_out: torch.Tensor | None = None
         self.iteration = 0
         self.elapsed_before = 0.0
