@@ -3,6 +3,9 @@
     python -m benchmarks.speed.scaling --sizes 20000,100000,500000 --out bench-out/scaling
     python -m benchmarks.speed.scaling --sizes 2000000 --no-ear --out bench-out/scaling
     python -m benchmarks.speed.scaling --sizes 5000 --budget 5 --out /tmp/scaling   # a smoke run
+    python -m benchmarks.speed.scaling --prepare --sizes 2000000 --out bench-out/scaling  # its input, then
+    python -m benchmarks.speed.scaling --child engine --sizes 2000000 --out bench-out/scaling  # the engine alone
+    python -m benchmarks.speed.scaling --score --sizes 2000000 --out bench-out/scaling  # then its quality
 
 For each size, the same part (``--shape``, a machined flange by default:
 bores, bolt holes, circular creases) is sampled with Gaussian noise and
@@ -152,6 +155,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--budget", type=float, help="training seconds (default: the job default)")
     ap.add_argument("--no-ear", action="store_true", help="skip CGAL's EAR (hours at millions of points)")
     ap.add_argument("--publish", action="store_true", help="also write the page and plot into benchmarks/speed/")
+    ap.add_argument("--prepare", action="store_true", help="only build and save each size's input-N.npy in --out")
+    ap.add_argument(
+        "--score", action="store_true", help="only score the input and the engine-N.npy already in --out, per size"
+    )
     ap.add_argument("--child", choices=["engine", "ear"], help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     sizes = [int(s) for s in args.sizes.split(",")]
@@ -161,6 +168,19 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(run(args.shape, sizes[0], args.out, args.budget)))
         return 0
     from benchmarks.quality.evaluate import build_truth
+
+    if args.prepare:
+        for n in sizes:
+            np.save(args.out / f"input-{n}.npy", build(args.shape, n).points)
+        return 0
+    if args.score:
+        for n in sizes:
+            case = build(args.shape, n)
+            truth = build_truth(case)
+            output = np.load(args.out / f"engine-{n}.npy")
+            quality = {"input": score(case, truth, None), "engine": score(case, truth, output)}
+            print(json.dumps({f"{args.shape}:{n}": quality}), flush=True)
+        return 0
 
     table = args.out / "scaling.json"
     rows: dict[str, Any] = json.loads(table.read_text()) if table.exists() else {}

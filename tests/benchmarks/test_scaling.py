@@ -26,3 +26,18 @@ def test_the_page_has_a_row_per_size_in_size_order_with_ear_where_it_ran():
     assert [line.split("|")[2].strip() for line in lines] == ["20,000", "100,000", "20,000", "100,000"]
     assert "| 2 | 0.16 |" in lines[0] and "| – | – |" in lines[1]
     assert "22.3 / 6.0 / 21.1" in lines[2] and "7.7 / 6.0 / –" in lines[3]
+
+
+def test_prepare_saves_the_input_and_score_rates_an_engine_output_left_beside_it(tmp_path, capsys):
+    """The engine alone at millions of points: its input made first, its output scored after."""
+    import json
+    import shutil
+
+    from benchmarks.speed.scaling import main
+
+    assert main(["--prepare", "--sizes", "3000", "--out", str(tmp_path)]) == 0
+    shutil.copy(tmp_path / "input-3000.npy", tmp_path / "engine-3000.npy")  # the raw scan as the "output"
+    capsys.readouterr()
+    assert main(["--score", "--sizes", "3000", "--out", str(tmp_path)]) == 0
+    quality = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["flange:3000"]
+    assert quality["input"] == quality["engine"] and quality["input"]["dist_mean"] > 0
