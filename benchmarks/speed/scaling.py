@@ -167,12 +167,12 @@ def main(argv: list[str] | None = None) -> int:
         run = run_engine if args.child == "engine" else run_ear
         print(json.dumps(run(args.shape, sizes[0], args.out, args.budget)))
         return 0
-    from benchmarks.quality.evaluate import build_truth
-
     if args.prepare:
         for n in sizes:
             np.save(args.out / f"input-{n}.npy", build(args.shape, n).points)
         return 0
+    from benchmarks.quality.evaluate import build_truth
+
     if args.score:
         for n in sizes:
             case = build(args.shape, n)
