@@ -1,8 +1,8 @@
 """The output: synthesis from a trained G, then the post-processing steps.
 
     G --synthesise--> outliers, strays, off-surface points out --> (even density
-      or edge emphasis) --> (bilateral / crease post-filter, points off the scan's
-      surface back onto it) --> input frame --> normals
+      or edge emphasis) --> (bilateral / crease post-filter, held to the scan's
+      sheets, points off the scan's surface back onto it) --> input frame --> normals
 
 Each step after synthesis removes or moves what G got wrong in a way the
 input can show (isolated points, points with no input support, points off
@@ -27,6 +27,7 @@ from selfsample.params import JobParams, Mode, ResolvedParams
 from selfsample.postfilter import bilateral_filter
 from selfsample.preparation import Prepared
 from selfsample.quadrics import onto_scan
+from selfsample.sheets import held_to_sheets
 from selfsample.strays import keep_supported
 from selfsample.synthesis import synthesise
 
@@ -38,6 +39,8 @@ EVEN_OVERSAMPLE = 5.0  # even_density synthesises this many times the points ask
 # surface and the crease projection (roughly their times on a 400k-point output).
 STRAYS_SHARE = 0.15
 POST_PARTS = (0.5, 0.15, 0.07, 0.13)
+#: Where, in the bilateral filter's part, the guard that holds its points to the scan's sheets starts.
+SHEETS_START = 0.8
 #: A point on a fillet the scan shows moves onto that fillet only when the filter
 #: left it farther off than this many noise widths (0: every such point moves).
 FILLET_SIGMAS = 1.0
@@ -130,7 +133,9 @@ def post_filter_output(
     filter's precision on the faces without its rounding of the edges
     (sharp case, one model: edge F 0.887 -> 0.895, precision 0.926 -> 0.945,
     recall 0.852 -> 0.850; the whole cloud filtered: 0.876, recall 0.794).
-    ``crease`` then projects the sharp-labelled points onto the two faces
+    Given the ``scan``, in sharp mode, a filtered point that left the scan's sheet (the filter
+    averages two walls closer than its neighbourhood into one) goes back onto it
+    (:mod:`selfsample.sheets`). ``crease`` then projects the sharp-labelled points onto the two faces
     fitted around them (:mod:`selfsample.creases`), which puts back the
     edges G rounded; given the ``scan``, only where the scan shows a crease,
     and the sharp-labelled points elsewhere (bores, freeform faces)
@@ -148,8 +153,17 @@ def post_filter_output(
         report(Step.post_filter, 1.0)
         return points, None
     smooth, normals = bilateral_filter(
-        points, r.post_filter_passes, on_tile=lambda done, total: report(Step.post_filter, _share(done / total, 0))
+        points,
+        r.post_filter_passes,
+        on_tile=lambda done, total: report(Step.post_filter, _share(SHEETS_START * done / total, 0)),
     )
+    noise = 0.0 if scan is None else noise_width(scan)
+    if scan is not None and p.mode is Mode.sharp:
+        # Where the filter averaged two walls into one, the point goes back onto its own.
+        # Not in denoise mode: at noise 1% of the diagonal the projection is the noisier
+        # (fandisk, one model: surface distance 0.00176 -> 0.00206 with the guard).
+        guarded = _post_share(report, _share(SHEETS_START, 0), _share(1.0, 0))
+        smooth = held_to_sheets(points, smooth, scan, noise, share=guarded)
     if r.post_filter == "bilateral":
         report(Step.post_filter, 1.0)
         return smooth, normals
@@ -171,7 +185,6 @@ def post_filter_output(
     # Fillet points start where the filter put them: the projection onto each point's
     # own fitted fillet only takes those still off it (it jitters the rest).
     mixed = np.where((edges & (fillet == 0))[:, None], points, smooth)
-    noise = 0.0 if scan is None else noise_width(scan)
     if scan is not None:
         pulled = _post_share(report, _share(0.0, 2), _share(1.0, 2))
         mixed[~edges] = onto_scan(mixed[~edges], scan, noise, share=pulled)
