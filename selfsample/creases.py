@@ -29,7 +29,7 @@ For each point to project, its ``k`` nearest points of the cloud:
    scan's neighbourhood about as well as the two planes: the neighbours' RMS
    distance to the nearer plane must be below ``QUADRIC_RATIO`` times their
    RMS distance to a quadric height field fitted over their PCA plane, both
-   with the scan's noise width taken out (:func:`noise_width`). A bore's wall, a
+   with the scan's noise width taken out (:func:`selfsample.reference.noise_width`). A bore's wall, a
    fillet or a freeform face turns its normals by more than the split
    angle across a neighbourhood, but a quadric follows it within the noise,
    while across a crease (a V) it cannot; projecting such a face onto two
@@ -85,6 +85,7 @@ from .events import Share, chunk_starts, within
 from .fillets import Wedge, best_radius, misfit
 from .fillets import project as onto_fillet
 from .labels import estimate_normals
+from .reference import Reference
 
 #: Neighbours that the two faces are fitted to.
 K = 96
@@ -112,8 +113,6 @@ FILLET_SHARES = np.array([0.0, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.5, 
 FILLET_EVIDENCE = 0.0
 #: ... pooled over this many nearest tested scan points (the ones along the same edge).
 FILLET_POOL = 32
-#: Points whose neighbourhoods give the cloud's noise width (a deterministic subsample).
-NOISE_SAMPLES = 20_000
 #: Queries per chunk: (CHUNK, K, 3) float64 gathers stay near 5 MB.
 CHUNK = 2048
 #: Points per nearest-point query of the scan test.
@@ -149,7 +148,7 @@ def project_to_creases(
         return out, moved
     fillet = np.zeros(len(points)) if fillet is None else np.asarray(fillet, dtype=np.float64)
     if reference is not None and len(reference) >= 2 * MIN_SIDE:
-        on_crease, fillet = scan_creases(reference, points, k, normal_k)
+        on_crease, fillet = scan_creases(reference, points, k)
         which = np.asarray(which, dtype=bool) & on_crease
     for r in range(ROUNDS):
         queries = np.flatnonzero(np.asarray(which, dtype=bool) & ~moved)
@@ -162,19 +161,18 @@ def project_to_creases(
 
 
 def scan_creases(
-    scan: np.ndarray, points: np.ndarray, k: int = K, normal_k: int = NORMAL_K, share: Share | None = None
+    scan: np.ndarray | Reference, points: np.ndarray, k: int = K, share: Share | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
     """(N,) bool: the scan's neighbourhood at each point's nearest scan point is
     two faces; and (N,) the radius of the fillet that joins them there (0: sharp)."""
-    scan = np.asarray(scan, dtype=np.float64)
-    k = min(k, len(scan))
-    tree = cKDTree(scan)
+    ref = Reference.of(scan)
+    k, tree = min(k, len(ref)), ref.tree
     nearest = np.empty(len(points), dtype=np.int64)
     for start in chunk_starts(len(points), NEAREST_CHUNK, within(share, 0, 0.05)):
         nearest[start : start + NEAREST_CHUNK] = tree.query(points[start : start + NEAREST_CHUNK], k=1, workers=-1)[1]
     asked, back = np.unique(nearest, return_inverse=True)
-    normals = estimate_normals(scan, min(normal_k, len(scan)), within(share, 0.05, 0.2))
-    noise = noise_width(scan, normal_k)
+    normals = ref.normals(within(share, 0.05, 0.2))
+    scan, noise = ref.points, ref.noise
     ok, curves = np.zeros(len(asked), dtype=bool), np.zeros((len(asked), len(FILLET_SHARES)))
     radius = np.zeros(len(asked))
     for start in chunk_starts(len(asked), CHUNK, within(share, 0.25, 0.95)):
@@ -203,18 +201,6 @@ def _pooled_fillet(
         pooled[start : start + NEAREST_CHUNK] = curves[pool.reshape(len(pool), -1)].mean(axis=1)
     fillet, evidence = best_radius(pooled, radius[:, None] * FILLET_SHARES[None], noise)
     return np.where(evidence > FILLET_EVIDENCE, fillet, 0.0)
-
-
-def noise_width(points: np.ndarray, k: int = NORMAL_K) -> float:
-    """The cloud's noise: the median RMS distance of its points to the PCA plane of
-    their ``k`` nearest points (mostly set by the flat faces; a little under the
-    true noise: 0.0021 and 0.0037 for Gaussian noise of 0.0025 and 0.005)."""
-    sample = points[:: max(1, len(points) // NOISE_SAMPLES)]
-    k = min(k, len(points))
-    nb = points[cKDTree(points).query(sample, k=k, workers=-1)[1]]
-    nb = nb - nb.mean(axis=1, keepdims=True)
-    smallest = np.linalg.eigvalsh(nb.transpose(0, 2, 1) @ nb)[:, 0]
-    return float(np.median(np.sqrt(np.maximum(smallest, 0.0) / k)))
 
 
 def _one_round(

@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from selfsample.creases import noise_width, project_to_creases, scan_creases
+from selfsample.creases import project_to_creases, scan_creases
 from selfsample.emphasis import OVERSAMPLE as EDGE_OVERSAMPLE
 from selfsample.emphasis import edge_weighted_subset
 from selfsample.evenness import even_subset
@@ -27,6 +27,7 @@ from selfsample.params import JobParams, Mode, ResolvedParams
 from selfsample.postfilter import bilateral_filter
 from selfsample.preparation import Prepared
 from selfsample.quadrics import onto_scan
+from selfsample.reference import Reference
 from selfsample.sheets import held_to_sheets
 from selfsample.strays import keep_supported
 from selfsample.synthesis import synthesise
@@ -133,7 +134,7 @@ def post_filter_output(
     filter's precision on the faces without its rounding of the edges
     (sharp case, one model: edge F 0.887 -> 0.895, precision 0.926 -> 0.945,
     recall 0.852 -> 0.850; the whole cloud filtered: 0.876, recall 0.794).
-    Given the ``scan``, in sharp mode, a filtered point that left the scan's sheet (the filter
+    Given the ``scan``, a filtered point that left the scan's sheet (the filter
     averages two walls closer than its neighbourhood into one) goes back onto it
     (:mod:`selfsample.sheets`). ``crease`` then projects the sharp-labelled points onto the two faces
     fitted around them (:mod:`selfsample.creases`), which puts back the
@@ -157,13 +158,13 @@ def post_filter_output(
         r.post_filter_passes,
         on_tile=lambda done, total: report(Step.post_filter, _share(SHEETS_START * done / total, 0)),
     )
-    noise = 0.0 if scan is None else noise_width(scan)
-    if scan is not None and p.mode is Mode.sharp:
+    # One tree and one set of normals over the scan, for every step below that checks against it.
+    ref = None if scan is None else Reference(scan)
+    noise = 0.0 if ref is None else ref.noise
+    if ref is not None:
         # Where the filter averaged two walls into one, the point goes back onto its own.
-        # Not in denoise mode: at noise 1% of the diagonal the projection is the noisier
-        # (fandisk, one model: surface distance 0.00176 -> 0.00206 with the guard).
         guarded = _post_share(report, _share(SHEETS_START, 0), _share(1.0, 0))
-        smooth = held_to_sheets(points, smooth, scan, noise, share=guarded)
+        smooth = held_to_sheets(points, smooth, ref, noise, share=guarded)
     if r.post_filter == "bilateral":
         report(Step.post_filter, 1.0)
         return smooth, normals
@@ -174,20 +175,20 @@ def post_filter_output(
         report(Step.post_filter, 1.0)
         return np.where(edges[:, None], points, smooth), normals
     fillet = np.zeros(len(points))
-    if scan is not None and edges.any():
+    if ref is not None and edges.any():
         # Sharp-labelled points where the scan shows a bore or a freeform face rather
         # than two faces are smoothed like the flat ones; where it shows two faces
         # joined by a fillet, they go onto that fillet.
         asked = edges.copy()
         tested = _post_share(report, _share(0.0, 1), _share(1.0, 1))
-        edges[asked], fillet[asked] = scan_creases(scan, points[asked], share=within(tested, 0.4, 1))
+        edges[asked], fillet[asked] = scan_creases(ref, points[asked], share=within(tested, 0.4, 1))
     report(Step.post_filter, _share(0.0, 2))
     # Fillet points start where the filter put them: the projection onto each point's
     # own fitted fillet only takes those still off it (it jitters the rest).
     mixed = np.where((edges & (fillet == 0))[:, None], points, smooth)
-    if scan is not None:
+    if ref is not None:
         pulled = _post_share(report, _share(0.0, 2), _share(1.0, 2))
-        mixed[~edges] = onto_scan(mixed[~edges], scan, noise, share=pulled)
+        mixed[~edges] = onto_scan(mixed[~edges], ref, noise, share=pulled)
     # crease: the moved points' normals would be the blurred ones; re-estimated downstream.
     moved, placed = project_to_creases(
         mixed,
@@ -196,9 +197,9 @@ def post_filter_output(
         fillet=fillet,
         tolerance=FILLET_SIGMAS * noise,
     )
-    if scan is not None and (stuck := edges & ~placed).any():
+    if ref is not None and (stuck := edges & ~placed).any():
         # Crease points that no face fit could place are filtered like the rest.
-        moved[stuck] = onto_scan(smooth[stuck], scan, noise)
+        moved[stuck] = onto_scan(smooth[stuck], ref, noise)
     report(Step.post_filter, 1.0)
     return moved, None
 

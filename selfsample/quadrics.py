@@ -20,6 +20,17 @@ neighbourhood across an edge) points are judged leniently rather than rounded.
 On that model the output's outliers fell from 0.26% to 0.08% and its far share
 from 0.14% to 0.04%, edge F 0.987 -> 0.989; on a filleted and a planar part the
 far share halved, at 0.1-0.2 degree more sharp-region normal error.
+
+Why three noise widths, not two: each moved point lands on its own fit, which
+carries the scan's noise, so on a fillet or a bore (where the filter leaves more
+points a little off) the pull-back roughens the surface it protects. One model
+per family, the output stage rerun at 2 / 3 widths / without the pull-back: the
+filleted L-bracket's curved-face normal error 7.17 / 6.33 / 6.33 deg (the
+input's 6.40), the blob's spurious edge points 0.12% / 0.02% / 0.02%, the
+flange's far share 0.025% / 0.043% / 0.075%. Chosen leave-one-family-out: with
+any one of the five families held out, the other four pick 3 by their worst
+criterion; the held-out family then scores as well or better than at 2, but for
+the machined flange, 0.988 against 0.987 (its edge F; figures in docs/method.md).
 """
 
 from __future__ import annotations
@@ -27,14 +38,14 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from .events import Share, chunk_starts
+from .reference import Reference
 
 #: Scan points a quadric is fitted to (16 follows the noise more; 32 rounds bore rims).
 K = 24
 #: A point farther than this many noise widths off its quadric goes onto it.
-SIGMAS = 2.0
+SIGMAS = 3.0
 #: Queries per chunk: (CHUNK, K, 6) float64 designs stay near 10 MB.
 CHUNK = 8192
 
@@ -84,7 +95,7 @@ def _design(u: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 def onto_scan(
     points: np.ndarray,
-    scan: np.ndarray,
+    scan: np.ndarray | Reference,
     noise: float,
     k: int = K,
     sigmas: float | None = None,
@@ -98,11 +109,11 @@ def onto_scan(
     out = points.copy()
     if len(points) == 0 or len(scan) < 6:
         return out
-    k = min(k, len(scan))
-    tree = cKDTree(scan)
+    ref = Reference.of(scan)
+    k = min(k, len(ref))
     for start in chunk_starts(len(points), CHUNK, share):
         y = points[start : start + CHUNK]
-        quadric = fit(np.asarray(scan[tree.query(y, k=k, workers=-1)[1]], dtype=np.float64))
+        quadric = fit(ref.points[ref.tree.query(y, k=k, workers=-1)[1]])
         h, v, u = quadric.local(y).T
         off = np.abs(h - quadric.height(u, v)) > sigmas * np.maximum(quadric.rms, noise)
         out[start : start + CHUNK][off] = quadric.foot(y)[off]

@@ -36,8 +36,9 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+from selfsample import reference
 from selfsample.events import Share, chunk_starts, within
-from selfsample.labels import estimate_normals
+from selfsample.reference import Reference
 
 #: Scan points each projection weighs.
 K = 48
@@ -51,15 +52,13 @@ ANGLE = 25.0
 STEPS = 2
 #: A filtered point farther than this many noise widths from the projection is replaced by it.
 GUARD_SIGMAS = 1.5
-#: Neighbours of the scan's own normals.
-NORMAL_K = 16
 #: Queries per chunk ((CHUNK, K, 3) float64 gathers: 19 MB).
 CHUNK = 16_384
 
 
 def onto_sheets(
     points: np.ndarray,
-    scan: np.ndarray,
+    scan: np.ndarray | Reference,
     scan_normals: np.ndarray,
     noise: float,
     share: Share | None = None,
@@ -69,26 +68,26 @@ def onto_sheets(
     out = points.copy()
     if len(points) == 0 or len(scan) < 3:
         return out
-    k = min(K, len(scan))
-    tree = cKDTree(scan)
+    ref = Reference.of(scan)
+    k = min(K, len(ref))
     for start in chunk_starts(len(points), CHUNK, share):
         y = out[start : start + CHUNK]
         for _ in range(STEPS):
-            height, normal = _height(y, scan, scan_normals, tree, k, max(noise, 1e-12))
+            height, normal = _height(y, ref.points, scan_normals, ref.tree, k, max(noise, 1e-12))
             y -= height[:, None] * normal
     return out
 
 
 def held_to_sheets(
-    raw: np.ndarray, filtered: np.ndarray, scan: np.ndarray, noise: float, share: Share | None = None
+    raw: np.ndarray, filtered: np.ndarray, scan: np.ndarray | Reference, noise: float, share: Share | None = None
 ) -> np.ndarray:
     """``filtered`` (M, 3), with each row that lies more than ``GUARD_SIGMAS`` noise
     widths from its ``raw`` row's projection onto the scan's sheets replaced by that projection."""
     filtered = np.asarray(filtered, dtype=np.float64)
-    if len(filtered) == 0 or len(scan) <= NORMAL_K:
+    if len(filtered) == 0 or len(scan) <= reference.NORMAL_K:
         return filtered
-    normals = estimate_normals(scan, NORMAL_K, within(share, 0, 0.2))
-    projected = onto_sheets(raw, scan, normals, noise, within(share, 0.2, 1))
+    ref = Reference.of(scan)
+    projected = onto_sheets(raw, ref, ref.normals(within(share, 0, 0.2)), noise, within(share, 0.2, 1))
     off = np.linalg.norm(filtered - projected, axis=1) > GUARD_SIGMAS * noise
     return np.where(off[:, None], projected, filtered)
 

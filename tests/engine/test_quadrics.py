@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 
 from selfsample import quadrics
-from selfsample.creases import noise_width
 from selfsample.output import post_filter_output
 from selfsample.params import JobParams
+from selfsample.reference import noise_width
 from tests.engine.figures import check
 
 SIGMA = 0.0025
@@ -47,9 +47,9 @@ def test_points_thrown_off_a_bore_wall_go_back_onto_it_and_the_rest_stay(seed_of
     back = quadrics.onto_scan(thrown, scan, noise_width(scan))
     # suite 0.239; worst of 10 seeds x 1 and 2 threads 0.296
     check("thrown: median distance to the wall / sigma", np.median(_radial_error(back[:200], 0.1)) / SIGMA, "<", 1)
-    # suite 0; worst of 10 seeds x 1 and 2 threads 0.00167
+    # suite 0; worst of 10 seeds x 1 and 2 threads 0
     check("on the wall: moved share", np.mean(np.any(back[200:] != thrown[200:], axis=1)), "<", 0.02)
-    # suite 1.17; worst of 10 seeds x 1 and 2 threads 2.28
+    # suite 1.17; worst of 10 seeds x 1 and 2 threads 1.65
     check("farthest from the wall / sigma", _radial_error(back, 0.1).max() / SIGMA, "<", 3)
 
 
@@ -64,9 +64,9 @@ def test_points_at_a_crease_the_quadric_does_not_fit_are_left_where_they_are(see
     scan += rng.normal(0, SIGMA, scan.shape)
     edge = np.stack([np.linspace(-0.15, 0.15, 300), np.zeros(300), np.zeros(300)], axis=1)
     moved = np.linalg.norm(quadrics.onto_scan(edge, scan, noise_width(scan)) - edge, axis=1)
-    # suite 0.0433; worst of 10 seeds x 1 and 2 threads 0.0933
+    # suite 0; worst of 10 seeds x 1 and 2 threads 0.00667
     check("moved share of the edge", np.mean(moved > 0), "<", 0.2)
-    # suite 1.8; worst of 10 seeds x 1 and 2 threads 2.88
+    # suite 0; worst of 10 seeds x 1 and 2 threads 2.88
     check("farthest move / sigma", moved.max() / SIGMA, "<", 4)
 
 
@@ -82,8 +82,8 @@ def test_post_filter_holds_the_output_to_the_scan_where_no_crease_takes_it(seed_
     held, _ = post_filter_output(output, params, scan)
     # suite 0.713; worst of 10 seeds x 1 and 2 threads 0.65
     check("without the scan: thrown share still off", np.mean(_radial_error(alone[:160], 0.1) > 3 * SIGMA), ">", 0.5)
-    # suite 0; worst of 10 seeds x 1 and 2 threads 0
+    # suite 0; worst of 10 seeds x 1 and 2 threads 0.00625
     check("with the scan: thrown share still off", np.mean(_radial_error(held[:160], 0.1) > 3 * SIGMA), "<", 0.05)
     mean_error = np.mean(_radial_error(held, 0.1)) / np.mean(_radial_error(alone, 0.1))
-    # suite 0.536; worst of 10 seeds x 1 and 2 threads 0.556
+    # suite 0.541; worst of 10 seeds x 1 and 2 threads 0.559
     check("mean distance to the wall, with / without the scan", mean_error, "<=", 1)

@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from selfsample import sheets
-from selfsample.labels import estimate_normals
 from selfsample.output import post_filter_output
 from selfsample.params import JobParams
+from selfsample.reference import Reference
 from tests.engine.figures import check
 
 SIGMA = 0.0025
@@ -68,21 +69,22 @@ def test_the_projection_keeps_each_face_of_a_crease_to_itself(seed_of):
     scan = np.where(on_top[:, None], np.stack([u, w, 0 * u], 1), np.stack([u, 0 * u, w], 1))
     scan += rng.normal(0, SIGMA, scan.shape)
     near = np.stack([np.linspace(-0.15, 0.15, 300), np.full(300, 0.01), np.full(300, 1.5 * SIGMA)], axis=1)
-    moved = sheets.onto_sheets(near, scan, estimate_normals(scan, sheets.NORMAL_K), SIGMA)
+    moved = sheets.onto_sheets(near, scan, Reference(scan).normals(), SIGMA)
     # from 1.5; suite 0.498; worst of 10 seeds x 1 and 2 threads 0.653
     check("mean height over the top face / sigma", np.mean(np.abs(moved[:, 2])) / SIGMA, "<", 0.8)
     # suite 0.19; worst of 10 seeds x 1 and 2 threads 0.33
     check("mean shift towards the other face / sigma", np.mean(np.abs(moved[:, 1] - near[:, 1])) / SIGMA, "<", 0.45)
 
 
-def test_post_filter_keeps_a_rib_narrowed_by_the_network_at_its_true_width(seed_of):
-    """Sharp mode's post-filter on a rib whose two sides G placed too close together:
-    the bilateral filter averages them into one sheet; given the scan, they go back
-    onto the scan's two sides."""
+@pytest.mark.parametrize("mode", ["sharp", "denoise"])
+def test_post_filter_keeps_a_rib_narrowed_by_the_network_at_its_true_width(seed_of, mode):
+    """The post-filter (sharp and denoise modes) on a rib whose two sides G placed too
+    close together: the bilateral filter averages them into one sheet; given the scan,
+    they go back onto the scan's two sides."""
     rng = np.random.default_rng(seed_of(3))
     scan, _ = _rib_on_plate(12_000, rng, HALF, SIGMA)
     output, side = _rib_on_plate(24_000, rng, 0.5 * HALF, 0.5 * SIGMA)
-    params = JobParams(mode="sharp").resolved()
+    params = JobParams(mode=mode).resolved()
     alone, _ = post_filter_output(output, params)
     held, _ = post_filter_output(output, params, scan)
     wall = (side != 0) & (output[:, 2] > 0.05) & (output[:, 2] < 0.17) & (np.abs(output[:, 1]) < 0.17)
