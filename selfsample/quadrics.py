@@ -30,7 +30,7 @@ input's 6.40), the blob's spurious edge points 0.12% / 0.02% / 0.02%, the
 flange's far share 0.025% / 0.043% / 0.075%. Chosen leave-one-family-out: with
 any one of the five families held out, the other four pick 3 by their worst
 criterion; the held-out family then scores as well or better than at 2, but for
-the machined flange, 0.988 against 0.987 (its edge F; figures in docs/method.md).
+the machined flange, 0.988 against 0.987 (its edge F; figures in docs/figures.md).
 """
 
 from __future__ import annotations
