@@ -36,9 +36,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-from selfsample import reference
 from selfsample.events import Share, chunk_starts, within
-from selfsample.reference import Reference
+from selfsample.reference import NORMAL_K, Reference
 
 #: Scan points each projection weighs.
 K = 48
@@ -84,7 +83,7 @@ def held_to_sheets(
     """``filtered`` (M, 3), with each row that lies more than ``GUARD_SIGMAS`` noise
     widths from its ``raw`` row's projection onto the scan's sheets replaced by that projection."""
     filtered = np.asarray(filtered, dtype=np.float64)
-    if len(filtered) == 0 or len(scan) <= reference.NORMAL_K:
+    if len(filtered) == 0 or len(scan) <= NORMAL_K:
         return filtered
     ref = Reference.of(scan)
     projected = onto_sheets(raw, ref, ref.normals(within(share, 0, 0.2)), noise, within(share, 0.2, 1))
